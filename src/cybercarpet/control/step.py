@@ -1,0 +1,208 @@
+"""The one controller step that the simulator, the batch simulator and the live loop call.
+
+Sample instants (one place for this rule): the command computed at ``t_k`` uses the
+measurement taken at ``t_k`` and is held (zero-order hold) over ``[t_k, t_{k+1})``.  At
+velocity level the command is ``(v, omega)``; at acceleration level it is ``(a, eta)``.
+
+The kernel works on flat float arrays whose layouts are fixed here:
+
+* ``p`` parameters (``P_*``), packed once by :class:`cybercarpet.control.Controller`;
+* ``c`` controller state (``C_*``), updated in place;
+* ``m`` measurement (``M_*``): time, walker position, turntable angle, platform velocities;
+* ``out`` outputs (``O_*``): command and its parts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cybercarpet._jit import kernel
+from cybercarpet.control.laws import (
+    backstepping_law,
+    cascaded_law,
+    decoupling_law,
+    decoupling_pi_law,
+    feedforward,
+    feedforward_rate,
+    sign_law,
+    smooth_law,
+    smooth_law_rate,
+)
+from cybercarpet.estimation import observer_update
+
+# law identifiers
+LAW_NONE, LAW_IOL, LAW_IOL_PI, LAW_SGN, LAW_SMOOTH = range(5)
+LEVEL_VELOCITY, LEVEL_ACCELERATION = 0, 1
+ACC_CASCADED, ACC_BACKSTEPPING = 0, 1
+
+# parameter layout
+(
+    P_LAW, P_K, P_KI, P_DZ, P_ROFF, P_RON, P_FF, P_KW, P_WFMAX,
+    P_LEVEL, P_ACC, P_K1, P_K2, P_DT, P_BETA, P_TOL,
+) = range(16)  # fmt: skip
+N_PARAMS = 16
+
+# controller state layout
+C_INIT, C_PX, C_PY, C_PTH, C_PV, C_PW, C_VHX, C_VHY, C_DZON, C_IX, C_IY = range(11)
+N_CSTATE = 11
+CSTATE_NAMES = (
+    "initialised", "prev_x", "prev_y", "prev_theta", "prev_v", "prev_omega",
+    "vw_hat_x", "vw_hat_y", "deadzone_on", "int_x", "int_y",
+)  # fmt: skip
+
+# measurement layout
+M_T, M_X, M_Y, M_TH, M_V, M_W = range(6)
+N_MEAS = 6
+
+# output layout
+O_CMD0, O_CMD1, O_VFB, O_WFB, O_VFF, O_WFF, O_VREF, O_WREF, O_VHX, O_VHY, O_DZ = range(11)
+N_OUT = 11
+OUT_NAMES = (
+    "cmd0", "cmd1", "v_fb", "omega_fb", "v_ff", "omega_ff", "v_ref", "omega_ref",
+    "vw_hat_x", "vw_hat_y", "deadzone_on",
+)  # fmt: skip
+
+STATUS_OK = 0
+STATUS_SINGULAR = 1
+
+
+@kernel
+def controller_step(p, c, m, out):
+    """Compute the command for one sample; update ``c`` in place; return a status code.
+
+    Order: observer (eqs. (14)-(15)), dead zone with hysteresis on the feedback terms
+    (Sect. 3.2.1), feedback law, feedforward (13); at acceleration level the cascaded (20)
+    or backstepping (16) law on top of the velocity reference ``xi1_d = (v_c, omega_c)``.
+    Returns ``STATUS_SINGULAR`` (outputs zeroed) when the decoupling law (4)-(5) meets its
+    singularity; never writes a non-finite number for finite inputs.
+    """
+    x = m[M_X]
+    y = m[M_Y]
+    th = m[M_TH]
+    vm = m[M_V]
+    wm = m[M_W]
+    dt = p[P_DT]
+    level = int(p[P_LEVEL])
+    law = int(p[P_LAW])
+    for i in range(N_OUT):
+        out[i] = 0.0
+
+    # --- observer, eqs. (14)-(15) ------------------------------------------------------
+    if c[C_INIT] == 0.0:
+        c[C_INIT] = 1.0
+        c[C_VHX] = 0.0
+        c[C_VHY] = 0.0
+        c[C_DZON] = 0.0
+        c[C_IX] = 0.0
+        c[C_IY] = 0.0
+    else:
+        if level == LEVEL_ACCELERATION:
+            v_bar = 0.5 * (c[C_PV] + vm)
+            w_bar = 0.5 * (c[C_PW] + wm)
+        else:
+            v_bar = vm
+            w_bar = wm
+        c[C_VHX], c[C_VHY] = observer_update(
+            c[C_PX], c[C_PY], c[C_PTH], x, y, th, v_bar, w_bar, dt, p[P_BETA],
+            c[C_VHX], c[C_VHY],
+        )  # fmt: skip
+    c[C_PX] = x
+    c[C_PY] = y
+    c[C_PTH] = th
+    c[C_PV] = vm
+    c[C_PW] = wm
+    vhx = c[C_VHX]
+    vhy = c[C_VHY]
+    out[O_VHX] = vhx
+    out[O_VHY] = vhy
+    if law == LAW_NONE:
+        return STATUS_OK
+
+    # --- dead zone with hysteresis, Sect. 3.2.1 (feedback terms only) -----------------
+    r = math.hypot(x, y)
+    on = True
+    if p[P_DZ] != 0.0:
+        on = c[C_DZON] != 0.0
+        if on and r < p[P_ROFF]:
+            on = False
+        elif (not on) and r > p[P_RON]:
+            on = True
+        c[C_DZON] = 1.0 if on else 0.0
+    out[O_DZ] = 1.0 if on else 0.0
+
+    # --- feedback ---------------------------------------------------------------------
+    k = p[P_K]
+    vfb = 0.0
+    wfb = 0.0
+    if on:
+        if law == LAW_IOL:
+            vfb, wfb, ok = decoupling_law(x, y, th, k, p[P_TOL])
+            if not ok:
+                return STATUS_SINGULAR
+        elif law == LAW_IOL_PI:
+            vfb, wfb, ok = decoupling_pi_law(x, y, th, k, p[P_KI], c[C_IX], c[C_IY], p[P_TOL])
+            if not ok:
+                return STATUS_SINGULAR
+            c[C_IX] += dt * x
+            c[C_IY] += dt * y
+        elif law == LAW_SGN:
+            vfb, wfb = sign_law(x, y, th, k)
+        else:
+            vfb, wfb = smooth_law(x, y, th, k)
+
+    # --- feedforward, eq. (13) --------------------------------------------------------
+    ff = p[P_FF] != 0.0
+    vff = 0.0
+    wff = 0.0
+    if ff:
+        vff, wff = feedforward(x, y, th, vhx, vhy, p[P_WFMAX])
+    v_ref = vfb + vff
+    w_ref = wfb + wff
+    out[O_VFB] = vfb
+    out[O_WFB] = wfb
+    out[O_VFF] = vff
+    out[O_WFF] = wff
+    out[O_VREF] = v_ref
+    out[O_WREF] = w_ref
+    if level == LEVEL_VELOCITY:
+        out[O_CMD0] = v_ref
+        out[O_CMD1] = w_ref
+        return STATUS_OK
+
+    # --- acceleration level, paper 2: analytic xi1_d' with V_w locally constant -------
+    wx = vhx if ff else 0.0
+    wy = vhy if ff else 0.0
+    cth = math.cos(th)
+    sth = math.sin(th)
+    xd = -vm * cth + y * wm + wx  # eq. (3), with the estimate for V_w
+    yd = -vm * sth - x * wm + wy
+    vfb_d = 0.0
+    wfb_d = 0.0
+    if on:
+        vfb_d, wfb_d = smooth_law_rate(x, y, th, xd, yd, wm, k)
+    vff_d = 0.0
+    wff_d = 0.0
+    if ff:
+        vff_d, wff_d = feedforward_rate(x, y, th, xd, yd, wm, vhx, vhy, p[P_WFMAX])
+    if int(p[P_ACC]) == ACC_BACKSTEPPING:
+        a, eta = backstepping_law(
+            x, y, th, vm, wm, v_ref, w_ref, vfb_d + vff_d, wfb_d + wff_d, p[P_K1], p[P_K2]
+        )
+    else:
+        a, eta = cascaded_law(vm, wm, v_ref, w_ref, vfb_d + vff_d, wfb_d + wff_d, p[P_K1], p[P_K2])
+    out[O_CMD0] = a
+    out[O_CMD1] = eta
+    return STATUS_OK
+
+
+
+@kernel
+def step_tuple(p, c, m, out):
+    """:func:`controller_step` with the measurement given as a plain tuple of six floats
+    (the live loop's call: one dispatch, no array to build)."""
+    mm = np.empty(N_MEAS)
+    for i in range(N_MEAS):
+        mm[i] = m[i]
+    return controller_step(p, c, mm, out)

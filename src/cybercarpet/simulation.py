@@ -1,0 +1,464 @@
+"""Sampled-data simulation of the closed loop: sample, compute, hold, integrate.
+
+At each sample ``t_k = k T`` (``T = 1 / controller.rate_hz``) the controller sees the state at
+``t_k`` and computes a command that is held over ``[t_k, t_{k+1})`` (see
+:mod:`cybercarpet.control.step`).  Between samples the plant is integrated with
+fixed-step classical Runge-Kutta (``substeps`` steps per sample, default 1): the held input
+is a constant of each step and the walker's intention is evaluated at the stage times, so
+the global error is fourth order in the step (tested).  Everything is deterministic.
+
+One compiled loop, :func:`_closed_loop`, serves the single run (with a record of every
+sample) and the batch run (many independent loops in parallel, metrics only).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numba import prange
+
+from cybercarpet import model as _m
+from cybercarpet._jit import kernel, loop_kernel, parallel_kernel
+from cybercarpet.control import step as _k
+from cybercarpet.control.controllers import Controller, SingularityError, singular_message
+from cybercarpet.walker import Walker, absolute_velocity_cs, intention_at
+
+#: Names of the recorded time series, in column order (SI units; see the README).
+CHANNELS = (
+    "t", "x", "y", "theta", "theta_w", "v", "omega", "a", "eta",
+    "v_ref", "omega_ref", "v_fb", "omega_fb", "v_ff", "omega_ff",
+    "vw_hat_x", "vw_hat_y", "vw_x", "vw_y", "omega_w", "u_fwd", "u_lat",
+    "virtual_x", "virtual_y", "virtual_heading", "deadzone_on",
+    "acc_in_xw", "acc_in_yw", "acc_cen_xw", "acc_cen_yw", "acc_cor_xw", "acc_cor_yw",
+    "acc_xw", "acc_yw", "ox", "oy", "phi",
+)  # fmt: skip
+N_CHANNELS = len(CHANNELS)
+
+# metrics accumulated inside the loop
+(
+    MT_MAX_R, MT_PEAK_V, MT_PEAK_W, MT_PEAK_A, MT_PEAK_ETA, MT_PEAK_APP, MT_STATUS, MT_SAMPLES,
+) = range(8)  # fmt: skip
+N_METRICS = 8
+
+
+@kernel
+def _stage(seg, t, s, s0, trig, a, eta, intent, ds, hint):
+    """Evaluate the plant's right-hand side at stage state ``s`` (time ``t``), with the
+    trigonometric functions rotated from those of the step's start state ``s0``."""
+    hint = intention_at(seg, t, intent, hint)
+    cth, sth = _m.rotate_cs(trig[0], trig[1], s[_m.THETA] - s0[_m.THETA])
+    cw, sw = _m.rotate_cs(trig[2], trig[3], s[_m.THETA_W] - s0[_m.THETA_W])
+    cp, sp = _m.rotate_cs(trig[4], trig[5], s[_m.PHI] - s0[_m.PHI])
+    vwx, vwy = absolute_velocity_cs(intent, cw, sw, cp, sp)
+    _m.derivative_cs(s, cth, sth, a, eta, vwx, vwy, intent[2], ds)
+    return hint
+
+
+@kernel
+def _set_trig(s, trig):
+    """cos/sin of theta, theta_w and phi of state ``s``, computed once per step."""
+    trig[0] = math.cos(s[_m.THETA])
+    trig[1] = math.sin(s[_m.THETA])
+    trig[2] = math.cos(s[_m.THETA_W])
+    trig[3] = math.sin(s[_m.THETA_W])
+    trig[4] = math.cos(s[_m.PHI])
+    trig[5] = math.sin(s[_m.PHI])
+
+
+@kernel
+def _rk4(seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
+    """One classical Runge-Kutta step of the held-input plant from ``t`` to ``t + h``;
+    ``trig`` holds the cosines and sines of ``s`` on entry and is updated on exit.
+    Returns the walker-segment hint for the next call."""
+    n = s.shape[0]
+    hint = _stage(seg, t, s, s, trig, a, eta, intent, k1, hint)
+    for i in range(n):
+        tmp[i] = s[i] + 0.5 * h * k1[i]
+    hint = _stage(seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k2, hint)
+    for i in range(n):
+        tmp[i] = s[i] + 0.5 * h * k2[i]
+    hint = _stage(seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k3, hint)
+    for i in range(n):
+        tmp[i] = s[i] + h * k3[i]
+    _stage(seg, t + h, tmp, s, trig, a, eta, intent, k4, hint)
+    for i in range(n):
+        s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    _set_trig(s, trig)
+    return hint
+
+
+@loop_kernel
+def _closed_loop(p, c, s, seg, n_steps, substeps, rec, metrics):
+    """Run ``n_steps`` sample periods from ``t = 0``; ``s`` and ``c`` are updated in place.
+
+    Records ``n_steps + 1`` rows (the samples ``t_0 .. t_N``) into ``rec`` when it has rows.
+    Returns the index of the sample at which the controller reported a singularity, or -1.
+    """
+    dt = p[_k.P_DT]
+    h = dt / substeps
+    level = int(p[_k.P_LEVEL])
+    record = rec.shape[0] > 0
+    m = np.empty(_k.N_MEAS)
+    out = np.empty(_k.N_OUT)
+    intent = np.empty(5)
+    app = np.empty(6)
+    k1 = np.empty(_m.N_STATE)
+    k2 = np.empty(_m.N_STATE)
+    k3 = np.empty(_m.N_STATE)
+    k4 = np.empty(_m.N_STATE)
+    tmp = np.empty(_m.N_STATE)
+    trig = np.empty(6)
+    _set_trig(s, trig)
+    hint = 0
+    for k in range(n_steps + 1):
+        t = k * dt
+        m[_k.M_T] = t
+        m[_k.M_X] = s[_m.X]
+        m[_k.M_Y] = s[_m.Y]
+        m[_k.M_TH] = s[_m.THETA]
+        m[_k.M_V] = s[_m.V]
+        m[_k.M_W] = s[_m.OMEGA]
+        if _k.controller_step(p, c, m, out) != _k.STATUS_OK:
+            metrics[MT_STATUS] = 1.0
+            metrics[MT_SAMPLES] = k
+            return k
+        if level == _k.LEVEL_VELOCITY:
+            # the held velocity steps to the command; the acceleration a drive would need
+            # to make that step within one sample is reported as (a, eta)
+            a = (out[_k.O_CMD0] - s[_m.V]) / dt
+            eta = (out[_k.O_CMD1] - s[_m.OMEGA]) / dt
+            s[_m.V] = out[_k.O_CMD0]
+            s[_m.OMEGA] = out[_k.O_CMD1]
+            a_plant = 0.0
+            eta_plant = 0.0
+        else:
+            a = out[_k.O_CMD0]
+            eta = out[_k.O_CMD1]
+            a_plant = a
+            eta_plant = eta
+        # walker intention at t_k and the apparent accelerations (paper 2, Sect. V)
+        hint = intention_at(seg, t, intent, hint)
+        cw = trig[2]
+        sw = trig[3]
+        vwx, vwy = absolute_velocity_cs(intent, cw, sw, trig[4], trig[5])
+        u_fwd = cw * vwx + sw * vwy
+        u_lat = -sw * vwx + cw * vwy
+        _m.apparent_acceleration_cs(
+            s[_m.X], s[_m.Y], trig[0], trig[1], cw, sw, s[_m.OMEGA], a, eta, u_fwd, u_lat, app
+        )
+        acc_x = app[0] + app[2] + app[4]
+        acc_y = app[1] + app[3] + app[5]
+        # metrics
+        r = math.hypot(s[_m.X], s[_m.Y])
+        metrics[MT_MAX_R] = max(metrics[MT_MAX_R], r)
+        metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
+        metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
+        metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
+        metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
+        metrics[MT_PEAK_APP] = max(metrics[MT_PEAK_APP], math.hypot(acc_x, acc_y))
+        if record:
+            vx, vy, vh = _m.virtual_pose(s)
+            row = rec[k]
+            row[0] = t
+            row[1] = s[_m.X]
+            row[2] = s[_m.Y]
+            row[3] = s[_m.THETA]
+            row[4] = s[_m.THETA_W]
+            row[5] = s[_m.V]
+            row[6] = s[_m.OMEGA]
+            row[7] = a
+            row[8] = eta
+            row[9] = out[_k.O_VREF]
+            row[10] = out[_k.O_WREF]
+            row[11] = out[_k.O_VFB]
+            row[12] = out[_k.O_WFB]
+            row[13] = out[_k.O_VFF]
+            row[14] = out[_k.O_WFF]
+            row[15] = out[_k.O_VHX]
+            row[16] = out[_k.O_VHY]
+            row[17] = vwx
+            row[18] = vwy
+            row[19] = intent[2]
+            row[20] = u_fwd
+            row[21] = u_lat
+            row[22] = vx
+            row[23] = vy
+            row[24] = vh
+            row[25] = out[_k.O_DZ]
+            for i in range(6):
+                row[26 + i] = app[i]
+            row[32] = acc_x
+            row[33] = acc_y
+            row[34] = s[_m.OX]
+            row[35] = s[_m.OY]
+            row[36] = s[_m.PHI]
+        if k < n_steps:
+            for j in range(substeps):
+                hint = _rk4(
+                    seg, t + j * h, h, s, trig, a_plant, eta_plant, intent, k1, k2, k3, k4, tmp,
+                    hint,
+                )
+    metrics[MT_SAMPLES] = n_steps + 1
+    return -1
+
+
+@parallel_kernel
+def _batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, metrics):
+    empty = np.empty((0, N_CHANNELS))
+    for i in prange(P.shape[0]):
+        seg = seg_all[seg_start[i] : seg_start[i] + seg_len[i]]
+        _closed_loop(P[i], C[i], S[i], seg, n_steps, substeps, empty, metrics[i])
+
+
+# --- public API ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Start:
+    """Initial state; the papers' defaults: walker at (0, 1) m, ``theta = 0``,
+    ``theta_w = pi/2``, platform at rest."""
+
+    x_m: float = 0.0
+    y_m: float = 1.0
+    theta_rad: float = 0.0
+    theta_w_rad: float = math.pi / 2
+    v_m_s: float = 0.0
+    omega_rad_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("x_m", "y_m", "theta_rad", "theta_w_rad", "v_m_s", "omega_rad_s"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"Start.{name} must be finite, got {getattr(self, name)!r}")
+
+    def state(self) -> np.ndarray:
+        s = np.zeros(_m.N_STATE)
+        s[_m.X], s[_m.Y] = self.x_m, self.y_m
+        s[_m.THETA], s[_m.THETA_W] = self.theta_rad, self.theta_w_rad
+        s[_m.V], s[_m.OMEGA] = self.v_m_s, self.omega_rad_s
+        return s
+
+
+def _n_steps(duration_s: float, rate_hz: float) -> int:
+    if not (math.isfinite(duration_s) and duration_s > 0.0):
+        raise ValueError(f"duration must be a finite number of seconds > 0, got {duration_s!r}")
+    n = round(duration_s * rate_hz)
+    if n < 1:
+        raise ValueError(f"duration {duration_s} s is shorter than one sample at {rate_hz} Hz")
+    return n
+
+
+def _check_substeps(substeps: int) -> int:
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    return int(substeps)
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One simulation: named time series (``result["x"]`` or ``result.x``) and metadata.
+
+    ``data`` maps every name of :data:`CHANNELS` to a 1-D array over the samples
+    ``t_0 .. t_N``; at velocity level ``v, omega`` are the commands held from each sample on,
+    at acceleration level the platform velocities at the sample.
+    """
+
+    data: dict[str, np.ndarray]
+    walker: str
+    controller: str
+    level: str
+    rate_hz: float
+    boundary_m: float
+    final_state: np.ndarray = field(repr=False)
+    metrics_raw: np.ndarray = field(repr=False)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        data = object.__getattribute__(self, "data")
+        if name in data:
+            return data[name]
+        raise AttributeError(name)
+
+    @property
+    def radius(self) -> np.ndarray:
+        return np.hypot(self.data["x"], self.data["y"])
+
+    def metrics(self) -> dict[str, float | bool | None]:
+        """Summary metrics in SI units (the keys of ``cybercarpet simulate --json``)."""
+        return summary_metrics(self.data, self.level, self.boundary_m)
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write every channel to ``path`` (one header row of names, one row per sample),
+        atomically: a failure leaves no half-written file."""
+        return write_csv(Path(path), self.data)
+
+
+def summary_metrics(
+    data: dict[str, np.ndarray], level: str, boundary_m: float
+) -> dict[str, float | bool | None]:
+    """The run's summary (shared by ``simulate`` and ``replay``)."""
+    r = np.hypot(data["x"], data["y"])
+    accel = level == "acceleration"
+    return {
+        "max_radius": float(r.max()),
+        "final_radius": float(r[-1]),
+        "final_theta": float(data["theta"][-1]),
+        "final_theta_w": float(data["theta_w"][-1]),
+        "final_v_ff": float(data["v_ff"][-1]),
+        "final_omega_ff": float(data["omega_ff"][-1]),
+        "peak_v": float(np.abs(data["v"]).max()),
+        "peak_omega": float(np.abs(data["omega"]).max()),
+        "peak_a": float(np.abs(data["a"]).max()) if accel else None,
+        "peak_eta": float(np.abs(data["eta"]).max()) if accel else None,
+        "peak_apparent_accel": float(np.hypot(data["acc_xw"], data["acc_yw"]).max()),
+        "left_platform": bool(r.max() > boundary_m),
+    }
+
+
+def write_csv(path: Path, data: dict[str, np.ndarray]) -> Path:
+    names = list(data)
+    cols = np.column_stack([np.asarray(data[n], dtype=float) for n in names])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(names)
+            np.savetxt(fh, cols, delimiter=",", fmt="%.10g")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def simulate(
+    walker: Walker,
+    controller: Controller,
+    duration_s: float | None = None,
+    start: Start | None = None,
+    substeps: int = 1,
+    boundary_m: float = 2.5,
+) -> SimulationResult:
+    """Simulate ``controller`` against ``walker`` for ``duration_s`` (default: the walker's).
+
+    Raises :class:`~cybercarpet.control.SingularityError` when the decoupling law meets its
+    singularity (the message gives the time and pose).
+    """
+    start = start or Start()
+    duration = walker.duration_s if duration_s is None else float(duration_s)
+    n = _n_steps(duration, controller.rate_hz)
+    sub = _check_substeps(substeps)
+    if not (math.isfinite(boundary_m) and boundary_m > 0):
+        raise ValueError(f"boundary must be a finite radius > 0 m, got {boundary_m!r}")
+    s = start.state()
+    c = controller.initial_state().array.copy()
+    rec = np.zeros((n + 1, N_CHANNELS))
+    metrics = np.zeros(N_METRICS)
+    k_fail = _closed_loop(controller.params, c, s, walker.table, n, sub, rec, metrics)
+    if k_fail >= 0:
+        t = k_fail * controller.dt_s
+        raise SingularityError(singular_message(t, s[_m.X], s[_m.Y], s[_m.THETA]))
+    data = {name: rec[:, i] for i, name in enumerate(CHANNELS)}
+    return SimulationResult(
+        data=data,
+        walker=walker.name,
+        controller=controller.describe(),
+        level=controller.level,
+        rate_hz=controller.rate_hz,
+        boundary_m=boundary_m,
+        final_state=s,
+        metrics_raw=metrics,
+    )
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Metrics and final states of ``n`` independent closed loops.
+
+    Arrays of length ``n``: ``max_radius``, ``peak_v``, ``peak_omega``, ``peak_a``,
+    ``peak_eta``, ``peak_apparent_accel``, ``singular`` (bool); ``final_state`` is
+    ``(n, 9)`` with the layout of :mod:`cybercarpet.model`.
+    """
+
+    max_radius: np.ndarray
+    peak_v: np.ndarray
+    peak_omega: np.ndarray
+    peak_a: np.ndarray
+    peak_eta: np.ndarray
+    peak_apparent_accel: np.ndarray
+    singular: np.ndarray
+    final_state: np.ndarray
+    n_steps: int
+
+    @property
+    def final_radius(self) -> np.ndarray:
+        return np.hypot(self.final_state[:, _m.X], self.final_state[:, _m.Y])
+
+
+def simulate_batch(
+    walkers: Sequence[Walker] | Walker,
+    controllers: Sequence[Controller] | Controller,
+    starts: Sequence[Start] | Start | None = None,
+    duration_s: float = 10.0,
+    substeps: int = 1,
+) -> BatchResult:
+    """Simulate many independent closed loops in one parallel call.
+
+    Each argument is one item (shared by all loops) or a sequence of ``n`` items; every
+    controller must have the same ``rate_hz``.  A loop whose decoupling law meets its
+    singularity stops there and is flagged in ``singular``.
+    """
+    items = [
+        list(x) if isinstance(x, Sequence) else None
+        for x in (walkers, controllers, starts)
+    ]
+    sizes = {len(x) for x in items if x is not None}
+    if len(sizes) > 1:
+        raise ValueError(f"walkers, controllers and starts have different lengths: {sizes}")
+    n = sizes.pop() if sizes else 1
+    ws = items[0] or [walkers] * n
+    cs = items[1] or [controllers] * n
+    ss = items[2] or [starts or Start()] * n
+    rates = {c.rate_hz for c in cs}
+    if len(rates) != 1:
+        raise ValueError(f"all controllers of a batch must share one rate_hz, got {sorted(rates)}")
+    rate = rates.pop()
+    steps = _n_steps(float(duration_s), rate)
+    sub = _check_substeps(substeps)
+    P = np.ascontiguousarray(np.stack([c.params for c in cs]))
+    C = np.zeros((n, _k.N_CSTATE))
+    S = np.ascontiguousarray(np.stack([s.state() for s in ss]))
+    # one table per distinct walker object
+    uniq: dict[int, tuple[int, int]] = {}
+    tables = []
+    offset = 0
+    for w in ws:
+        if id(w) not in uniq:
+            uniq[id(w)] = (offset, w.table.shape[0])
+            tables.append(w.table)
+            offset += w.table.shape[0]
+    seg_all = np.ascontiguousarray(np.concatenate(tables))
+    seg_start = np.array([uniq[id(w)][0] for w in ws], dtype=np.int64)
+    seg_len = np.array([uniq[id(w)][1] for w in ws], dtype=np.int64)
+    metrics = np.zeros((n, N_METRICS))
+    _batch(P, C, S, seg_all, seg_start, seg_len, steps, sub, metrics)
+    return BatchResult(
+        max_radius=metrics[:, MT_MAX_R],
+        peak_v=metrics[:, MT_PEAK_V],
+        peak_omega=metrics[:, MT_PEAK_W],
+        peak_a=metrics[:, MT_PEAK_A],
+        peak_eta=metrics[:, MT_PEAK_ETA],
+        peak_apparent_accel=metrics[:, MT_PEAK_APP],
+        singular=metrics[:, MT_STATUS] != 0.0,
+        final_state=S,
+        n_steps=steps,
+    )
