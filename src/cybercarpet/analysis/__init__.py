@@ -1,0 +1,1 @@
+"""Analysis of simulation results: the papers' claims, and the reproduction of their figures."""
