@@ -4,8 +4,9 @@ At each sample ``t_k = k T`` (``T = 1 / controller.rate_hz``) the controller see
 ``t_k`` and computes a command that is held over ``[t_k, t_{k+1})`` (see
 :mod:`cybercarpet.control.step`).  Between samples the plant is integrated with
 fixed-step classical Runge-Kutta (``substeps`` steps per sample, default 1): the held input
-is a constant of each step and the walker's intention is evaluated at the stage times, so
-the global error is fourth order in the step (tested).  Everything is deterministic.
+is a constant of each step, the walker's intention is evaluated at the stage times, and a
+step is split where the intention's segment changes, so the global error is fourth order in
+the step (tested).  Everything is deterministic.
 
 One compiled loop, :func:`_closed_loop`, serves the single run (with a record of every
 sample) and the batch run (many independent loops in parallel, metrics only).
@@ -28,7 +29,14 @@ from cybercarpet import model as _m
 from cybercarpet._jit import kernel, loop_kernel, parallel_kernel
 from cybercarpet.control import step as _k
 from cybercarpet.control.controllers import Controller, SingularityError, singular_message
-from cybercarpet.walker import Walker, absolute_velocity_cs, intention_at
+from cybercarpet.walker import (
+    T0,
+    Walker,
+    absolute_velocity_cs,
+    intention_at,
+    intention_of,
+    segment_at,
+)
 
 #: Names of the recorded time series, in column order (SI units; see the README).
 CHANNELS = (
@@ -49,16 +57,16 @@ N_METRICS = 8
 
 
 @kernel
-def _stage(seg, t, s, s0, trig, a, eta, intent, ds, hint):
-    """Evaluate the plant's right-hand side at stage state ``s`` (time ``t``), with the
-    trigonometric functions rotated from those of the step's start state ``s0``."""
-    hint = intention_at(seg, t, intent, hint)
+def _stage(seg, i_seg, t, s, s0, trig, a, eta, intent, ds):
+    """Evaluate the plant's right-hand side at stage state ``s`` (time ``t``, walker segment
+    ``i_seg``), with the trigonometric functions rotated from those of the step's start
+    state ``s0``."""
+    intention_of(seg, i_seg, t, intent)
     cth, sth = _m.rotate_cs(trig[0], trig[1], s[_m.THETA] - s0[_m.THETA])
     cw, sw = _m.rotate_cs(trig[2], trig[3], s[_m.THETA_W] - s0[_m.THETA_W])
     cp, sp = _m.rotate_cs(trig[4], trig[5], s[_m.PHI] - s0[_m.PHI])
     vwx, vwy = absolute_velocity_cs(intent, cw, sw, cp, sp)
     _m.derivative_cs(s, cth, sth, a, eta, vwx, vwy, intent[2], ds)
-    return hint
 
 
 @kernel
@@ -73,25 +81,43 @@ def _set_trig(s, trig):
 
 
 @kernel
-def _rk4(seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
-    """One classical Runge-Kutta step of the held-input plant from ``t`` to ``t + h``;
-    ``trig`` holds the cosines and sines of ``s`` on entry and is updated on exit.
-    Returns the walker-segment hint for the next call."""
+def _rk4(seg, i_seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp):
+    """One classical Runge-Kutta step of the held-input plant from ``t`` to ``t + h``, within
+    walker segment ``i_seg``; ``trig`` holds the cosines and sines of ``s`` on entry and is
+    updated on exit."""
     n = s.shape[0]
-    hint = _stage(seg, t, s, s, trig, a, eta, intent, k1, hint)
+    _stage(seg, i_seg, t, s, s, trig, a, eta, intent, k1)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k1[i]
-    hint = _stage(seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k2, hint)
+    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k2)
     for i in range(n):
         tmp[i] = s[i] + 0.5 * h * k2[i]
-    hint = _stage(seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k3, hint)
+    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k3)
     for i in range(n):
         tmp[i] = s[i] + h * k3[i]
-    _stage(seg, t + h, tmp, s, trig, a, eta, intent, k4, hint)
+    _stage(seg, i_seg, t + h, tmp, s, trig, a, eta, intent, k4)
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     _set_trig(s, trig)
-    return hint
+
+
+@kernel
+def _integrate(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
+    """Integrate from ``t0`` to ``t1`` with one RK4 step, split at any walker-segment
+    boundary inside the interval (the intention is smooth within a segment, so every
+    piece keeps RK4's fourth order).  Returns the segment hint for the next call."""
+    eps = 1e-9 * (t1 - t0)
+    n = seg.shape[0]
+    t = t0
+    while True:
+        hint = segment_at(seg, t + eps, hint)
+        t_next = seg[hint + 1, T0] if hint + 1 < n else math.inf
+        if t_next < t1 - eps:
+            _rk4(seg, hint, t, t_next - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            t = t_next
+        else:
+            _rk4(seg, hint, t, t1 - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            return hint
 
 
 @loop_kernel
@@ -201,10 +227,10 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, rec, metrics):
             row[36] = s[_m.PHI]
         if k < n_steps:
             for j in range(substeps):
-                hint = _rk4(
-                    seg, t + j * h, h, s, trig, a_plant, eta_plant, intent, k1, k2, k3, k4, tmp,
-                    hint,
-                )
+                hint = _integrate(
+                    seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant, intent,
+                    k1, k2, k3, k4, tmp, hint,
+                )  # fmt: skip
     metrics[MT_SAMPLES] = n_steps + 1
     return -1
 
@@ -417,10 +443,7 @@ def simulate_batch(
     controller must have the same ``rate_hz``.  A loop whose decoupling law meets its
     singularity stops there and is flagged in ``singular``.
     """
-    items = [
-        list(x) if isinstance(x, Sequence) else None
-        for x in (walkers, controllers, starts)
-    ]
+    items = [list(x) if isinstance(x, Sequence) else None for x in (walkers, controllers, starts)]
     sizes = {len(x) for x in items if x is not None}
     if len(sizes) > 1:
         raise ValueError(f"walkers, controllers and starts have different lengths: {sizes}")

@@ -33,24 +33,34 @@ N_SEG_COLS = 11
 
 
 @kernel
-def intention_at(seg, t, out, hint=0):
-    """Evaluate the segment table at time ``t``; ``out = [u_fwd, u_lat, Omega_w, vx, vy]``.
-
-    ``hint`` is a segment index to start the search from (the previous one, since time only
-    moves forward in a simulation); returns the index of the segment that holds ``t``.
-    """
+def segment_at(seg, t, hint=0):
+    """Index of the segment that holds time ``t`` (segments are right-continuous), searched
+    from ``hint`` (the previous index: in a simulation time only moves forward)."""
     n = seg.shape[0]
     i = min(max(hint, 0), n - 1)
     while i + 1 < n and seg[i + 1, T0] <= t:
         i += 1
     while i > 0 and seg[i, T0] > t:
         i -= 1
+    return i
+
+
+@kernel
+def intention_of(seg, i, t, out):
+    """Evaluate segment ``i`` at time ``t``; ``out = [u_fwd, u_lat, Omega_w, vx, vy]``."""
     tau = t - seg[i, T0]
     out[0] = seg[i, UF0] + seg[i, UF1] * tau
     out[1] = seg[i, UL0] + seg[i, UL1] * tau
     out[2] = seg[i, OM0] + seg[i, OM1] * tau
     out[3] = seg[i, VX0] + seg[i, VX1] * tau
     out[4] = seg[i, VY0] + seg[i, VY1] * tau
+
+
+@kernel
+def intention_at(seg, t, out, hint=0):
+    """Evaluate the segment table at time ``t`` into ``out``; returns the segment index."""
+    i = segment_at(seg, t, hint)
+    intention_of(seg, i, t, out)
     return i
 
 

@@ -17,6 +17,9 @@ import math
 from cybercarpet._jit import kernel
 
 
+R_MIN_M = 1e-9  # below this radius the rate of the saturated omega_f is taken as zero
+
+
 @kernel
 def sgn(z):
     """``sgn z = 1`` for ``z >= 0``, ``-1`` otherwise (paper 1, after eq. (7))."""
@@ -154,8 +157,10 @@ def feedforward_rate(x, y, theta, xd, yd, omega, vhx, vhy, wf_max):
 
     ``v_f' = omega [-sin theta, cos theta] V_w_hat``; for ``omega_f = sat(q / R)`` with
     ``q = [-sin theta, cos theta] V_w_hat``, ``q' = -omega v_f`` and
-    ``(q / R)' = (q' R^2 - q (x x' + y y')) / R^3`` where the saturation is inactive, and 0
-    where it is active (the derivative of ``sat``).
+    ``(q / R)' = (q' - (q / R) R') / R`` with ``R' = (x x' + y y') / R`` where the saturation
+    is inactive, and 0 where it is active (the derivative of ``sat``).  Within ``R_MIN_M`` of
+    the centre (1 nm, where any lateral estimate above 2 nm/s saturates) it is taken as 0,
+    so the result is finite for every finite input.
     """
     c = math.cos(theta)
     s = math.sin(theta)
@@ -163,8 +168,9 @@ def feedforward_rate(x, y, theta, xd, yd, omega, vhx, vhy, wf_max):
     q = -s * vhx + c * vhy
     r = math.hypot(x, y)
     wfd = 0.0
-    if r > 0.0 and abs(q) < wf_max * r:
-        wfd = (-omega * vf * r * r - q * (x * xd + y * yd)) / (r * r * r)
+    if r > R_MIN_M and abs(q) < wf_max * r:
+        r_dot = (x / r) * xd + (y / r) * yd
+        wfd = (-omega * vf - (q / r) * r_dot) / r
     return omega * q, wfd
 
 

@@ -1,0 +1,130 @@
+"""Controller objects: validation, dead zone with hysteresis, finite outputs everywhere."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from cybercarpet.control import (
+    BacksteppingLaw,
+    CascadedLaw,
+    Controller,
+    DeadZone,
+    DecouplingLaw,
+    DecouplingPILaw,
+    Feedforward,
+    Measurement,
+    NoControl,
+    SignLaw,
+    SingularityError,
+    SmoothLaw,
+)
+
+
+@pytest.mark.parametrize(
+    "make, field",
+    [
+        (lambda: SmoothLaw(k=-1.0), "SmoothLaw.k"),
+        (lambda: SignLaw(k=float("nan")), "SignLaw.k"),
+        (lambda: DeadZone(0.1, 0.05), "r_on_m"),
+        (lambda: Feedforward(k_w=0.0), "Feedforward.k_w"),
+        (lambda: Feedforward(wf_max_rad_s=-2.0), "wf_max_rad_s"),
+        (lambda: CascadedLaw(K=(20.0, -1.0)), r"K\[1\]"),
+        (lambda: BacksteppingLaw(K=(1.0,)), "two numbers"),
+        (lambda: Controller(rate_hz=0.0), "rate_hz"),
+        (lambda: Controller(feedback=SignLaw(), acceleration=CascadedLaw()), "smooth law"),
+        (lambda: Controller(feedback=NoControl()), "NoControl"),
+        (lambda: DecouplingPILaw(k_i=-1.0), "k_i"),
+    ],
+)
+def test_invalid_parameters_name_the_field(make, field):
+    with pytest.raises(ValueError, match=field):
+        make()
+
+
+def test_paper_defaults():
+    ctl = Controller()
+    assert isinstance(ctl.feedback, SmoothLaw) and ctl.feedback.k == 1.0
+    assert ctl.feedforward == Feedforward(k_w=10.0, wf_max_rad_s=2.0)
+    assert CascadedLaw().K == (20.0, 20.0) and DeadZone() == DeadZone(0.05, 0.1)
+    assert DecouplingPILaw(k=2.0).k_i == pytest.approx(1.0)  # critically damped: k^2 / 4
+
+
+def test_dead_zone_hysteresis_switches_at_r_off_and_r_on():
+    """Sect. 3.2.1: off below R_off, back on only above R_on; feedforward unaffected."""
+    ctl = Controller(feedback=SignLaw(), deadzone=DeadZone(0.05, 0.1))
+    state = ctl.initial_state()
+    radii = [0.2, 0.08, 0.049, 0.07, 0.099, 0.101, 0.06, 0.04]
+    expect = [1, 1, 0, 0, 0, 1, 1, 0]
+    for k, (r, on) in enumerate(zip(radii, expect, strict=True)):
+        cmd, state = ctl.step(state, Measurement(k * 1e-3, r, 0.0, 0.0))
+        assert cmd.deadzone_on == on, (r, on)
+        if not on:
+            assert (cmd.v_fb, cmd.omega_fb) == (0.0, 0.0)
+            assert (cmd.u0, cmd.u1) == (cmd.v_ff, cmd.omega_ff)
+
+
+def test_step_is_functional():
+    ctl = Controller()
+    s0 = ctl.initial_state()
+    before = s0.array.copy()
+    _, s1 = ctl.step(s0, Measurement(0.0, 0.3, 0.4, 0.1))
+    np.testing.assert_array_equal(s0.array, before)
+    assert s1.array is not s0.array
+
+
+def test_decoupling_step_raises_on_the_singular_set():
+    ctl = Controller(feedback=DecouplingLaw(), feedforward=None)
+    with pytest.raises(SingularityError, match="Y_T axis"):
+        ctl.step(ctl.initial_state(), Measurement(0.0, 0.0, 1.0, 0.0))
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+controllers = st.sampled_from(
+    [
+        Controller(feedback=SignLaw(), deadzone=DeadZone()),
+        Controller(feedback=SmoothLaw()),
+        Controller(feedback=DecouplingPILaw(), feedforward=None),
+        Controller(acceleration=CascadedLaw()),
+        Controller(acceleration=BacksteppingLaw()),
+    ]
+)
+
+
+@given(controllers, st.lists(st.tuples(finite, finite, finite, finite, finite), min_size=1,
+                             max_size=6),
+       st.sampled_from([0.0, 1.0, -1.0]))  # fmt: skip
+def test_outputs_are_finite_for_any_finite_measurement(ctl, meas, axis):
+    """The sgn, smooth, cascaded and backstepping controllers (feedforward and observer
+    included) never produce a non-finite number, at the origin and on the Y_T axis too."""
+    state = ctl.initial_state()
+    for k, (x, y, th, v, w) in enumerate(meas):
+        if axis:  # put the walker exactly on the Y_T axis (or the origin when y = 0)
+            x, y = -axis * y * math.sin(th), axis * y * math.cos(th)
+        try:
+            cmd, state = ctl.step(state, Measurement(k * 1e-3, x, y, th, v, w))
+        except SingularityError:
+            assert isinstance(ctl.feedback, DecouplingPILaw)
+            continue
+        assert all(math.isfinite(z) for z in cmd)
+        assert np.all(np.isfinite(state.array))
+
+
+def test_backstepping_v2_decreases_along_the_sampled_closed_loop():
+    """V2 = (x^2 + y^2)/2 + |xi1 - xi1_d|^2 / 2 (eq. (13)) along a standing walker's
+    simulated closed loop from several starts (10 kHz; sampling adds O(T^2) per step)."""
+    from cybercarpet.scenarios import get_scenario
+    from cybercarpet.simulation import Start, simulate
+
+    ctl = Controller(feedforward=None, acceleration=BacksteppingLaw(), rate_hz=10_000.0)
+    for start in (Start(), Start(x_m=1.5, y_m=-0.4, theta_rad=2.0), Start(x_m=-0.3, y_m=0.2,
+                  v_m_s=0.5, omega_rad_s=-1.0)):  # fmt: skip
+        res = simulate(get_scenario("still"), ctl, 3.0, start)
+        z2 = (res["v"] - res["v_ref"]) ** 2 + (res["omega"] - res["omega_ref"]) ** 2
+        v2 = 0.5 * (res["x"] ** 2 + res["y"] ** 2) + 0.5 * z2
+        assert np.max(np.diff(v2)) <= 1e-9 * v2[0]
+        assert v2[-1] < 0.05 * v2[0]
