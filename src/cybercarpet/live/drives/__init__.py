@@ -1,0 +1,21 @@
+"""Drive adapters: CiA 402 drives over CANopen (:mod:`.cia402`) and a simulated drive."""
+
+from cybercarpet.live.drives.cia402 import (
+    Cia402Config,
+    Cia402Platform,
+    Cia402State,
+    DriveError,
+    DriveStatus,
+    decode_state,
+)
+from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
+
+__all__ = [
+    "Cia402Config",
+    "Cia402Platform",
+    "Cia402State",
+    "DriveError",
+    "DriveStatus",
+    "SimulatedCia402Drive",
+    "decode_state",
+]

@@ -1,0 +1,122 @@
+"""Fixtures for the live-system tests: simulated CiA 402 drives on python-can virtual buses."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import can
+import pytest
+
+from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
+from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
+
+BELT_NODE = 1
+TURNTABLE_NODE = 2
+
+_counter = itertools.count()
+
+
+@pytest.fixture
+def no_leaked_threads() -> Iterator[None]:
+    """Fail the test if it leaves threads running (CAN notifiers, simulated drives)."""
+    before = set(threading.enumerate())
+    yield
+    deadline = time.monotonic() + 1.0
+    while True:
+        leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+        if not leaked or time.monotonic() > deadline:
+            break
+        time.sleep(0.01)
+    assert not leaked, f"threads left running: {[t.name for t in leaked]}"
+
+
+@pytest.fixture
+def channel(request: pytest.FixtureRequest) -> str:
+    """A virtual CAN channel name unique to this test (no cross-talk between tests)."""
+    return f"cc-{os.getpid()}-{next(_counter)}-{request.node.name}"
+
+
+def make_config(channel: str, /, **overrides: Any) -> Cia402Config:
+    """Test configuration: small timeouts so that failure paths stay fast."""
+    values: dict[str, Any] = {
+        "interface": "virtual",
+        "channel": channel,
+        "belt_node_id": BELT_NODE,
+        "turntable_node_id": TURNTABLE_NODE,
+        "belt_counts_per_rev": 4096,
+        "belt_gear_ratio": 8.0,
+        "belt_metres_per_rev": 0.5,
+        "turntable_counts_per_rev": 10000,
+        "turntable_gear_ratio": 50.0,
+        "sdo_timeout_s": 0.2,
+        "response_timeout_s": 0.05,
+        "state_timeout_s": 0.5,
+        "drive_watchdog_s": 0.1,
+    }
+    values.update(overrides)  # may override "channel" too (validation tests)
+    return Cia402Config(**values)
+
+
+@pytest.fixture
+def make_drive(channel: str) -> Iterator[Callable[..., SimulatedCia402Drive]]:
+    """Factory for started simulated drives; every one is stopped (bus closed) at teardown."""
+    started: list[SimulatedCia402Drive] = []
+
+    def factory(node_id: int, **kwargs: Any) -> SimulatedCia402Drive:
+        drive = SimulatedCia402Drive(channel, node_id, **kwargs)
+        drive.start()
+        started.append(drive)
+        return drive
+
+    yield factory
+    for drive in started:
+        drive.stop()
+    for drive in started:
+        assert drive.error is None, f"simulated drive {drive.node_id} crashed: {drive.error!r}"
+
+
+@pytest.fixture
+def drives(
+    make_drive: Callable[..., SimulatedCia402Drive],
+) -> tuple[SimulatedCia402Drive, SimulatedCia402Drive]:
+    """(belt, turntable) simulated drives with a fast velocity loop."""
+    return (
+        make_drive(BELT_NODE, time_constant_s=0.01),
+        make_drive(TURNTABLE_NODE, time_constant_s=0.01),
+    )
+
+
+@pytest.fixture
+def platform(
+    channel: str, drives: tuple[SimulatedCia402Drive, SimulatedCia402Drive]
+) -> Iterator[Cia402Platform]:
+    """A connected (not yet enabled) adapter; closed before the drives stop."""
+    adapter = Cia402Platform(make_config(channel))
+    adapter.connect()
+    try:
+        yield adapter
+    finally:
+        adapter.close()
+
+
+@pytest.fixture
+def sniffer(channel: str) -> Iterator[can.BusABC]:
+    """A passive bus on the test channel that records every frame the others send."""
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
+
+
+def drain(bus: can.BusABC) -> list[can.Message]:
+    """All frames received so far by ``bus``."""
+    frames = []
+    while (msg := bus.recv(timeout=0)) is not None:
+        frames.append(msg)
+    return frames
