@@ -1,0 +1,1004 @@
+"""OptiTrack NatNet tracker source: frame-of-data packets (NAT_FRAMEOFDATA = 7) over UDP.
+
+Supported bit-stream versions: NatNet 3.0, 3.1, 4.0 and 4.1 (and later 4.x, which keep the 4.1
+layout) -- Motive 2.x and 3.x. The version is not negotiated (this source only listens on the
+data port, it does not talk to Motive's command port), so it is configured and must match the
+"Bitstream version" Motive streams. A mismatch shows up as every packet counted ``garbled`` or
+``truncated``.
+
+The layout follows OptiTrack's NatNet SDK depacketization samples (``PacketClient.cpp`` and
+``NatNetClient.py``); all values little-endian. ``docs/wire-formats.md`` has the full table.
+Only what is needed for one rigid body is interpreted, but every section is parsed (and, from
+4.1 on, checked against its byte count), so a frame is either fully consistent or rejected.
+
+Platform mapping (configurable, :class:`NatNetConfig`): Motive is Y-up. By default platform
+x = OptiTrack x, platform y = -OptiTrack z, so the platform frame (x, y, up) is right-handed and
+heading = rotation about the up axis, counter-clockwise seen from above, measured from platform
++x. The heading is computed by rotating the rigid body's forward axis (default body +x) with the
+quaternion and taking ``atan2`` of its projection on the platform plane; a body at its reference
+orientation (identity quaternion) has heading 0, and a rotation of +90 degrees about OptiTrack's
++Y (up) axis gives heading +pi/2.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from cybercarpet.live.tracker import (
+    SequenceGate,
+    drain_udp,
+    is_oversize,
+    open_udp_receiver,
+    validate_host,
+    validate_multicast_group,
+    validate_port,
+)
+from cybercarpet.live.types import TrackerSample
+
+__all__ = [
+    "NAT_CONNECT",
+    "NAT_FRAMEOFDATA",
+    "NAT_KEEPALIVE",
+    "NAT_SERVERINFO",
+    "NatNetServerInfo",
+    "build_natnet_connect",
+    "build_natnet_keepalive",
+    "build_natnet_server_info",
+    "parse_natnet_server_info",
+    "NatNetAnalogDevice",
+    "NatNetAsset",
+    "NatNetConfig",
+    "NatNetFrame",
+    "NatNetLabeledMarker",
+    "NatNetMarkerSet",
+    "NatNetParseError",
+    "NatNetRigidBody",
+    "NatNetSender",
+    "NatNetSkeleton",
+    "NatNetTracker",
+    "build_natnet_frame",
+    "parse_natnet_frame",
+    "platform_pose_to_rigid_body",
+    "rigid_body_to_platform_pose",
+]
+
+NAT_CONNECT = 0
+"""NatNet message id of a client's connect request (to Motive's command port)."""
+NAT_SERVERINFO = 1
+"""NatNet message id of Motive's reply to NAT_CONNECT (application and NatNet versions)."""
+NAT_FRAMEOFDATA = 7
+"""NatNet message id of a frame of mocap data."""
+NAT_KEEPALIVE = 10
+"""NatNet message id of a unicast client's keep-alive."""
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]  # qx, qy, qz, qw
+
+_HEADER = struct.Struct("<HH")  # message id, byte count of the payload that follows
+_I32 = struct.Struct("<i")
+_U32 = struct.Struct("<I")
+_VEC3 = struct.Struct("<3f")
+_RIGID_BODY = struct.Struct("<i3f4ffh")  # id, pos, quat, mean error, params (NatNet >= 3.0)
+_LABELED_MARKER = struct.Struct("<i3ffhf")  # id, pos, size, params, residual (NatNet >= 3.0)
+_SUFFIX_3 = struct.Struct("<IIdQQQ")  # timecode, subframe, timestamp, 3 high-res stamps
+_PRECISION = struct.Struct("<II")  # precision timestamp secs, fractional secs (NatNet >= 4.1)
+_PARAMS_EOD = struct.Struct("<hi")  # frame params, end-of-data tag
+
+
+class NatNetParseError(ValueError):
+    """A packet that is not a consistent frame of data; ``reason`` is a ``stats`` key.
+
+    Reasons: ``not_frame`` (another message id), ``truncated`` (fewer bytes than the content
+    needs), ``garbled`` (impossible counts, section byte counts that do not match their
+    content, or trailing bytes).
+    """
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+# --------------------------------------------------------------------------- frame content
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetRigidBody:
+    """One rigid body of a frame: id, position (m), orientation quaternion (qx, qy, qz, qw).
+
+    ``params`` bit 0 (0x01) set means the body was successfully tracked in this frame.
+    """
+
+    id: int
+    position: Vec3
+    orientation: Quat = (0.0, 0.0, 0.0, 1.0)
+    mean_error: float = 0.0
+    params: int = 0x01
+
+    @property
+    def tracking_valid(self) -> bool:
+        """True if bit 0 of ``params`` is set."""
+        return bool(self.params & 0x01)
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetMarkerSet:
+    """A named marker set and its marker positions."""
+
+    name: str
+    markers: tuple[Vec3, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetSkeleton:
+    """A skeleton: its id and its bones (rigid bodies)."""
+
+    id: int
+    rigid_bodies: tuple[NatNetRigidBody, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetLabeledMarker:
+    """A labeled marker (also the layout of an asset's marker)."""
+
+    id: int
+    position: Vec3
+    size: float = 0.0
+    params: int = 0
+    residual: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetAsset:
+    """A trained-markerset asset (NatNet >= 4.1): id, rigid bodies, markers."""
+
+    id: int
+    rigid_bodies: tuple[NatNetRigidBody, ...] = ()
+    markers: tuple[NatNetLabeledMarker, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetAnalogDevice:
+    """A force plate or analog device: id and, per channel, that channel's sub-frame samples."""
+
+    id: int
+    channels: tuple[tuple[float, ...], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetFrame:
+    """A parsed frame of mocap data. ``timestamp_s`` is Motive's frame time stamp in seconds.
+
+    The ``stamp_*`` fields are the high-resolution host-clock ticks (NatNet >= 3.0); the
+    ``precision_*`` fields exist from NatNet 4.1 on (0 otherwise).
+    """
+
+    frame_number: int
+    rigid_bodies: tuple[NatNetRigidBody, ...] = ()
+    timestamp_s: float = 0.0
+    marker_sets: tuple[NatNetMarkerSet, ...] = ()
+    unlabeled_markers: tuple[Vec3, ...] = ()
+    skeletons: tuple[NatNetSkeleton, ...] = ()
+    assets: tuple[NatNetAsset, ...] = ()
+    labeled_markers: tuple[NatNetLabeledMarker, ...] = ()
+    force_plates: tuple[NatNetAnalogDevice, ...] = ()
+    devices: tuple[NatNetAnalogDevice, ...] = ()
+    timecode: int = 0
+    timecode_sub: int = 0
+    stamp_camera_mid_exposure: int = 0
+    stamp_data_received: int = 0
+    stamp_transmit: int = 0
+    precision_timestamp_secs: int = 0
+    precision_timestamp_frac_secs: int = 0
+    params: int = 0
+
+    def rigid_body(self, body_id: int) -> NatNetRigidBody | None:
+        """The first top-level rigid body with ``id == body_id``, or None."""
+        for body in self.rigid_bodies:
+            if body.id == body_id:
+                return body
+        return None
+
+
+# --------------------------------------------------------------------------- versions
+
+
+def _check_version(version: object) -> tuple[int, int]:
+    if (
+        not isinstance(version, tuple)
+        or len(version) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in version)
+        or version[0] not in (3, 4)
+        or not 0 <= version[1] <= 255
+    ):
+        raise ValueError(
+            "NatNet version must be a (major, minor) tuple of ints with major 3 or 4, "
+            f"e.g. (3, 1), (4, 0) or (4, 1); got {version!r}"
+        )
+    return version[0], version[1]
+
+
+def _has_v41_layout(version: tuple[int, int]) -> bool:
+    """NatNet 4.1 added per-section byte counts, the asset section and precision stamps."""
+    return version >= (4, 1)
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+class _Reader:
+    """Bounds-checked little-endian reader over ``buf[pos:end]``."""
+
+    __slots__ = ("buf", "pos", "end")
+
+    def __init__(self, buf: bytes, pos: int, end: int) -> None:
+        self.buf = buf
+        self.pos = pos
+        self.end = end
+
+    def unpack(self, st: struct.Struct) -> tuple:
+        if self.pos + st.size > self.end:
+            raise NatNetParseError("truncated", f"need {st.size} bytes at offset {self.pos}")
+        values = st.unpack_from(self.buf, self.pos)
+        self.pos += st.size
+        return values
+
+    def i32(self) -> int:
+        return self.unpack(_I32)[0]
+
+    def count(self, what: str, min_item_bytes: int) -> int:
+        n = self.i32()
+        if n < 0:
+            raise NatNetParseError("garbled", f"negative {what} count {n}")
+        if n * min_item_bytes > self.end - self.pos:
+            raise NatNetParseError(
+                "truncated", f"{n} {what} cannot fit in {self.end - self.pos} bytes"
+            )
+        return n
+
+    def cstring(self) -> str:
+        nul = self.buf.find(b"\0", self.pos, self.end)
+        if nul < 0:
+            raise NatNetParseError("truncated", "unterminated string")
+        text = self.buf[self.pos : nul].decode("utf-8", errors="replace")
+        self.pos = nul + 1
+        return text
+
+
+def _section(r: _Reader, what: str, min_item_bytes: int, v41: bool, parse_item) -> tuple:
+    """Parse ``count [byte count (4.1+)] items...`` and check the byte count if present."""
+    n = r.count(what, min_item_bytes)
+    if v41:
+        nbytes = r.i32()
+        if nbytes < 0 or nbytes > r.end - r.pos:
+            raise NatNetParseError("truncated" if nbytes > 0 else "garbled",
+                                   f"{what} byte count {nbytes}")
+        start = r.pos
+        items = tuple(parse_item(r) for _ in range(n))
+        if r.pos - start != nbytes:
+            raise NatNetParseError(
+                "garbled", f"{what} section is {r.pos - start} bytes, header says {nbytes}"
+            )
+        return items
+    return tuple(parse_item(r) for _ in range(n))
+
+
+def _read_rigid_body(r: _Reader) -> NatNetRigidBody:
+    rb_id, x, y, z, qx, qy, qz, qw, err, params = r.unpack(_RIGID_BODY)
+    return NatNetRigidBody(rb_id, (x, y, z), (qx, qy, qz, qw), err, params)
+
+
+def _read_labeled_marker(r: _Reader) -> NatNetLabeledMarker:
+    m_id, x, y, z, size, params, residual = r.unpack(_LABELED_MARKER)
+    return NatNetLabeledMarker(m_id, (x, y, z), size, params, residual)
+
+
+def _read_vec3(r: _Reader) -> Vec3:
+    return r.unpack(_VEC3)
+
+
+def _read_marker_set(r: _Reader) -> NatNetMarkerSet:
+    name = r.cstring()
+    n = r.count("marker", _VEC3.size)
+    return NatNetMarkerSet(name, tuple(_read_vec3(r) for _ in range(n)))
+
+
+def _read_skeleton(r: _Reader) -> NatNetSkeleton:
+    sk_id = r.i32()
+    n = r.count("skeleton bone", _RIGID_BODY.size)
+    return NatNetSkeleton(sk_id, tuple(_read_rigid_body(r) for _ in range(n)))
+
+
+def _read_asset(r: _Reader) -> NatNetAsset:
+    a_id = r.i32()
+    n_rb = r.count("asset rigid body", _RIGID_BODY.size)
+    bodies = tuple(_read_rigid_body(r) for _ in range(n_rb))
+    n_m = r.count("asset marker", _LABELED_MARKER.size)
+    return NatNetAsset(a_id, bodies, tuple(_read_labeled_marker(r) for _ in range(n_m)))
+
+
+def _read_analog(r: _Reader) -> NatNetAnalogDevice:
+    dev_id = r.i32()
+    n_ch = r.count("channel", 4)
+    channels = []
+    for _ in range(n_ch):
+        n_frames = r.count("channel frame", 4)
+        channels.append(r.unpack(struct.Struct(f"<{n_frames}f")) if n_frames else ())
+    return NatNetAnalogDevice(dev_id, tuple(channels))
+
+
+def parse_natnet_frame(data: bytes, version: tuple[int, int] = (4, 1)) -> NatNetFrame:
+    """Parse one NatNet packet (header included) as a frame of data of the given version.
+
+    Raises :class:`NatNetParseError` (and nothing else) when the packet is not a frame
+    (``not_frame``), is shorter than its content (``truncated``) or is inconsistent
+    (``garbled``). The end-of-data tag must be present; its value is not checked.
+    """
+    major, minor = _check_version(version)
+    v41 = _has_v41_layout((major, minor))
+    data = bytes(data)
+    if len(data) < _HEADER.size:
+        raise NatNetParseError("truncated", f"{len(data)} bytes is shorter than the header")
+    message_id, nbytes = _HEADER.unpack_from(data, 0)
+    if message_id != NAT_FRAMEOFDATA:
+        raise NatNetParseError("not_frame", f"message id {message_id}")
+    payload = len(data) - _HEADER.size
+    if payload < nbytes:
+        raise NatNetParseError("truncated", f"header says {nbytes} bytes, {payload} present")
+    if payload > nbytes:
+        raise NatNetParseError("garbled", f"{payload - nbytes} bytes after the frame")
+    r = _Reader(data, _HEADER.size, len(data))
+
+    frame_number = r.i32()
+    marker_sets = _section(r, "marker set", 5, v41, _read_marker_set)
+    unlabeled = _section(r, "unlabeled marker", _VEC3.size, v41, _read_vec3)
+    rigid_bodies = _section(r, "rigid body", _RIGID_BODY.size, v41, _read_rigid_body)
+    skeletons = _section(r, "skeleton", 8, v41, _read_skeleton)
+    assets = _section(r, "asset", 12, v41, _read_asset) if v41 else ()
+    labeled = _section(r, "labeled marker", _LABELED_MARKER.size, v41, _read_labeled_marker)
+    force_plates = _section(r, "force plate", 8, v41, _read_analog)
+    devices = _section(r, "device", 8, v41, _read_analog)
+    timecode, timecode_sub, timestamp, mid_exposure, received, transmit = r.unpack(_SUFFIX_3)
+    prec_secs, prec_frac = r.unpack(_PRECISION) if v41 else (0, 0)
+    params, _eod = r.unpack(_PARAMS_EOD)
+    if r.pos != r.end:
+        raise NatNetParseError("garbled", f"{r.end - r.pos} bytes after the end-of-data tag")
+    return NatNetFrame(
+        frame_number=frame_number,
+        rigid_bodies=rigid_bodies,
+        timestamp_s=timestamp,
+        marker_sets=marker_sets,
+        unlabeled_markers=unlabeled,
+        skeletons=skeletons,
+        assets=assets,
+        labeled_markers=labeled,
+        force_plates=force_plates,
+        devices=devices,
+        timecode=timecode,
+        timecode_sub=timecode_sub,
+        stamp_camera_mid_exposure=mid_exposure,
+        stamp_data_received=received,
+        stamp_transmit=transmit,
+        precision_timestamp_secs=prec_secs,
+        precision_timestamp_frac_secs=prec_frac,
+        params=params,
+    )
+
+
+# --------------------------------------------------------------------------- building
+
+
+def _pack_rigid_body(rb: NatNetRigidBody) -> bytes:
+    return _RIGID_BODY.pack(rb.id, *rb.position, *rb.orientation, rb.mean_error, rb.params)
+
+
+def _pack_labeled_marker(m: NatNetLabeledMarker) -> bytes:
+    return _LABELED_MARKER.pack(m.id, *m.position, m.size, m.params, m.residual)
+
+
+def _pack_analog(dev: NatNetAnalogDevice) -> bytes:
+    out = [_I32.pack(dev.id), _I32.pack(len(dev.channels))]
+    for channel in dev.channels:
+        out.append(_I32.pack(len(channel)))
+        out.append(struct.pack(f"<{len(channel)}f", *channel))
+    return b"".join(out)
+
+
+def _pack_section(items: Sequence[bytes], v41: bool) -> bytes:
+    body = b"".join(items)
+    head = _I32.pack(len(items)) + (_I32.pack(len(body)) if v41 else b"")
+    return head + body
+
+
+def build_natnet_frame(
+    frame_number: int,
+    rigid_bodies: Sequence[NatNetRigidBody] = (),
+    *,
+    timestamp_s: float = 0.0,
+    version: tuple[int, int] = (4, 1),
+    marker_sets: Sequence[NatNetMarkerSet] = (),
+    unlabeled_markers: Sequence[Vec3] = (),
+    skeletons: Sequence[NatNetSkeleton] = (),
+    assets: Sequence[NatNetAsset] = (),
+    labeled_markers: Sequence[NatNetLabeledMarker] = (),
+    force_plates: Sequence[NatNetAnalogDevice] = (),
+    devices: Sequence[NatNetAnalogDevice] = (),
+    timecode: int = 0,
+    timecode_sub: int = 0,
+    stamp_camera_mid_exposure: int = 0,
+    stamp_data_received: int = 0,
+    stamp_transmit: int = 0,
+    precision_timestamp_secs: int = 0,
+    precision_timestamp_frac_secs: int = 0,
+    params: int = 0,
+    eod: int = 0,
+) -> bytes:
+    """Build a complete NAT_FRAMEOFDATA packet (header included) in the given NatNet layout.
+
+    This is the exact inverse of :func:`parse_natnet_frame` (up to float32 rounding of
+    positions and quaternions). ``assets`` and the ``precision_*`` fields need NatNet >= 4.1.
+    Raises ValueError for content the layout cannot carry (e.g. a payload over 65535 bytes).
+    """
+    v = _check_version(version)
+    v41 = _has_v41_layout(v)
+    if not v41 and (assets or precision_timestamp_secs or precision_timestamp_frac_secs):
+        raise ValueError(f"assets and precision time stamps need NatNet >= 4.1, got {v}")
+    parts = [
+        _I32.pack(frame_number),
+        _pack_section(
+            [
+                ms.name.encode("utf-8") + b"\0" + _I32.pack(len(ms.markers))
+                + b"".join(_VEC3.pack(*m) for m in ms.markers)
+                for ms in marker_sets
+            ],
+            v41,
+        ),
+        _pack_section([_VEC3.pack(*m) for m in unlabeled_markers], v41),
+        _pack_section([_pack_rigid_body(rb) for rb in rigid_bodies], v41),
+        _pack_section(
+            [
+                _I32.pack(sk.id) + _I32.pack(len(sk.rigid_bodies))
+                + b"".join(_pack_rigid_body(rb) for rb in sk.rigid_bodies)
+                for sk in skeletons
+            ],
+            v41,
+        ),
+    ]
+    if v41:
+        parts.append(
+            _pack_section(
+                [
+                    _I32.pack(a.id) + _I32.pack(len(a.rigid_bodies))
+                    + b"".join(_pack_rigid_body(rb) for rb in a.rigid_bodies)
+                    + _I32.pack(len(a.markers))
+                    + b"".join(_pack_labeled_marker(m) for m in a.markers)
+                    for a in assets
+                ],
+                v41,
+            )
+        )
+    parts += [
+        _pack_section([_pack_labeled_marker(m) for m in labeled_markers], v41),
+        _pack_section([_pack_analog(fp) for fp in force_plates], v41),
+        _pack_section([_pack_analog(d) for d in devices], v41),
+        _SUFFIX_3.pack(timecode, timecode_sub, timestamp_s, stamp_camera_mid_exposure,
+                       stamp_data_received, stamp_transmit),
+    ]
+    if v41:
+        parts.append(_PRECISION.pack(precision_timestamp_secs, precision_timestamp_frac_secs))
+    parts.append(_PARAMS_EOD.pack(params, eod))
+    payload = b"".join(parts)
+    if len(payload) > 0xFFFF:
+        raise ValueError(f"frame payload is {len(payload)} bytes; NatNet's u16 byte count "
+                         "allows at most 65535")
+    return _HEADER.pack(NAT_FRAMEOFDATA, len(payload)) + payload
+
+
+# --------------------------------------------------------------------------- command channel
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetServerInfo:
+    """Motive's NAT_SERVERINFO reply: application name and version, NatNet stream version."""
+
+    application: str
+    application_version: tuple[int, int, int, int]
+    natnet_version: tuple[int, int, int, int]
+
+
+_SERVER_INFO = struct.Struct("<256s4B4B")
+
+
+def build_natnet_connect(version: tuple[int, int] = (4, 1)) -> bytes:
+    """NAT_CONNECT request as the NatNet SDK's Python client sends it (271-byte payload:
+    ``"Ping"``, zero padding, the requested NatNet version at bytes 265..268, NUL)."""
+    major, minor = _check_version(version)
+    payload = bytearray(271)
+    payload[0:4] = b"Ping"
+    payload[265:269] = bytes((major, minor, 0, 0))
+    return _HEADER.pack(NAT_CONNECT, len(payload)) + bytes(payload)
+
+
+def build_natnet_keepalive() -> bytes:
+    """NAT_KEEPALIVE as the SDK's Python client sends it (byte count 0, one NUL byte)."""
+    return _HEADER.pack(NAT_KEEPALIVE, 0) + b"\0"
+
+
+def build_natnet_server_info(
+    application: str = "Motive",
+    application_version: tuple[int, int, int, int] = (3, 1, 0, 0),
+    natnet_version: tuple[int, int, int, int] = (4, 1, 0, 0),
+) -> bytes:
+    """A NAT_SERVERINFO packet (the part this package reads), for emulators and tests."""
+    payload = _SERVER_INFO.pack(application.encode("utf-8")[:255], *application_version,
+                                *natnet_version)
+    return _HEADER.pack(NAT_SERVERINFO, len(payload)) + payload
+
+
+def parse_natnet_server_info(data: bytes) -> NatNetServerInfo:
+    """Parse the start of a NAT_SERVERINFO packet; raises :class:`NatNetParseError`."""
+    if len(data) < _HEADER.size + _SERVER_INFO.size:
+        raise NatNetParseError("truncated", f"server info of {len(data)} bytes")
+    message_id, _nbytes = _HEADER.unpack_from(data, 0)
+    if message_id != NAT_SERVERINFO:
+        raise NatNetParseError("not_frame", f"message id {message_id}")
+    name, *versions = _SERVER_INFO.unpack_from(data, _HEADER.size)
+    return NatNetServerInfo(
+        name.split(b"\0", 1)[0].decode("utf-8", errors="replace"),
+        tuple(versions[:4]),  # type: ignore[arg-type]
+        tuple(versions[4:]),  # type: ignore[arg-type]
+    )
+
+
+# --------------------------------------------------------------------------- axis mapping
+
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
+
+
+def _parse_axis(field_name: str, spec: object) -> tuple[float, int]:
+    """'+x' / '-z' / 'y' -> (sign, index)."""
+    if isinstance(spec, str) and len(spec) in (1, 2):
+        sign_char, axis = (spec[0], spec[1]) if len(spec) == 2 else ("+", spec[0])
+        if sign_char in "+-" and axis in _AXIS_INDEX:
+            return (1.0 if sign_char == "+" else -1.0), _AXIS_INDEX[axis]
+    raise ValueError(
+        f"{field_name} must be an OptiTrack axis with optional sign: one of '+x', '-x', '+y', "
+        f"'-y', '+z', '-z'; got {spec!r}"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class NatNetConfig:
+    """Where the NatNet source listens, which rigid body it follows and how it maps axes.
+
+    host: local address to bind (``"0.0.0.0"`` for Motive on another computer; with
+        multicast, ``"0.0.0.0"`` is usual). port: Motive's data port (default 1511; 0 = any).
+    rigid_body_id: the ``Streaming ID`` of the walker's rigid body in Motive.
+    version: NatNet bit-stream version (major, minor) Motive streams: (3, 0), (3, 1), (4, 0),
+        (4, 1) (4.2+ use the 4.1 layout, give (4, 1) or the real minor).
+    multicast_group: None for unicast; e.g. ``"239.255.42.99"`` (Motive's default) to join
+        that group on the interface with address ``multicast_interface``.
+    server_host: Motive's address for *unicast* streaming, or None. Motive only unicasts
+        frames to clients that connected on its command port: with ``server_host`` set, the
+        source sends NAT_CONNECT to ``(server_host, command_port)`` from its socket at start-up
+        and NAT_KEEPALIVE every ``keepalive_s`` seconds from ``poll``, and Motive streams to
+        that socket. None = passive listening (multicast, or a bridge/emulator that sends to
+        ``port`` on its own).
+    platform_x / platform_y: which signed OptiTrack axis becomes platform x / y (distinct
+        axes); the remaining axis is "up". Defaults ``"+x"`` / ``"-z"`` (Motive is Y-up).
+    forward_axis: the body axis that points where the walker faces (must not be the up
+        axis). heading_offset_rad: added to the computed heading (then wrapped to (-pi, pi]).
+    origin_x_m / origin_y_m: platform coordinates of the OptiTrack origin (its position
+        relative to the platform centre, in metres, after the axis mapping); added to the
+        mapped position. 0 if Motive's ground-plane origin is at the platform centre.
+    position_scale: multiplies OptiTrack positions (1.0 if Motive streams metres, 0.001 for
+        millimetres); > 0.
+    max_datagrams_per_poll, seq_resync_s, recv_buffer_bytes: as in ``UdpJsonTrackerConfig``
+        (frame number plays the role of ``seq``).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 1511
+    rigid_body_id: int = 1
+    version: tuple[int, int] = (4, 1)
+    multicast_group: str | None = None
+    multicast_interface: str = "0.0.0.0"
+    server_host: str | None = None
+    command_port: int = 1510
+    keepalive_s: float = 1.0
+    platform_x: str = "+x"
+    platform_y: str = "-z"
+    forward_axis: str = "+x"
+    heading_offset_rad: float = 0.0
+    origin_x_m: float = 0.0
+    origin_y_m: float = 0.0
+    position_scale: float = 1.0
+    max_datagrams_per_poll: int = 1024
+    seq_resync_s: float | None = 1.0
+    recv_buffer_bytes: int | None = None
+    _axes: tuple[float, int, float, int, float, int, int] = field(
+        init=False, repr=False, compare=False
+    )
+
+    def __post_init__(self) -> None:
+        validate_host("NatNetConfig.host", self.host)
+        validate_port("NatNetConfig.port", self.port, allow_zero=True)
+        if (
+            isinstance(self.rigid_body_id, bool)
+            or not isinstance(self.rigid_body_id, int)
+            or not -(2**31) <= self.rigid_body_id < 2**31
+        ):
+            raise ValueError(
+                f"NatNetConfig.rigid_body_id must be an int32 (Motive's Streaming ID), "
+                f"got {self.rigid_body_id!r}"
+            )
+        try:
+            _check_version(self.version)
+        except ValueError as exc:
+            raise ValueError(f"NatNetConfig.version: {exc}") from None
+        validate_multicast_group("NatNetConfig.multicast_group", self.multicast_group)
+        validate_host("NatNetConfig.multicast_interface", self.multicast_interface)
+        sx, ix = _parse_axis("NatNetConfig.platform_x", self.platform_x)
+        sy, iy = _parse_axis("NatNetConfig.platform_y", self.platform_y)
+        if ix == iy:
+            raise ValueError(
+                "NatNetConfig.platform_x and platform_y must use different OptiTrack axes, "
+                f"got {self.platform_x!r} and {self.platform_y!r}"
+            )
+        sf, jf = _parse_axis("NatNetConfig.forward_axis", self.forward_axis)
+        up = 3 - ix - iy
+        if jf == up:
+            raise ValueError(
+                f"NatNetConfig.forward_axis {self.forward_axis!r} is the up axis; it must be "
+                "one of the two axes that span the platform plane"
+            )
+        if self.server_host is not None:
+            validate_host("NatNetConfig.server_host", self.server_host)
+        validate_port("NatNetConfig.command_port", self.command_port, allow_zero=False)
+        if (
+            isinstance(self.keepalive_s, bool)
+            or not isinstance(self.keepalive_s, int | float)
+            or not 0 < self.keepalive_s <= 60
+        ):
+            raise ValueError(
+                f"NatNetConfig.keepalive_s must be a number of seconds in (0, 60], "
+                f"got {self.keepalive_s!r}"
+            )
+        for name in ("heading_offset_rad", "origin_x_m", "origin_y_m", "position_scale"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value
+            ):
+                raise ValueError(f"NatNetConfig.{name} must be a finite number, got {value!r}")
+        if self.position_scale <= 0:
+            raise ValueError(
+                f"NatNetConfig.position_scale must be > 0, got {self.position_scale!r}"
+            )
+        if (
+            isinstance(self.max_datagrams_per_poll, bool)
+            or not isinstance(self.max_datagrams_per_poll, int)
+            or not 1 <= self.max_datagrams_per_poll <= 1_000_000
+        ):
+            raise ValueError(
+                "NatNetConfig.max_datagrams_per_poll must be an int in 1..1000000, "
+                f"got {self.max_datagrams_per_poll!r}"
+            )
+        if self.seq_resync_s is not None and (
+            isinstance(self.seq_resync_s, bool)
+            or not isinstance(self.seq_resync_s, int | float)
+            or not math.isfinite(self.seq_resync_s)
+            or self.seq_resync_s <= 0
+        ):
+            raise ValueError(
+                "NatNetConfig.seq_resync_s must be None or a finite number of seconds > 0, "
+                f"got {self.seq_resync_s!r}"
+            )
+        if self.recv_buffer_bytes is not None and (
+            isinstance(self.recv_buffer_bytes, bool)
+            or not isinstance(self.recv_buffer_bytes, int)
+            or not 1024 <= self.recv_buffer_bytes < 2**31
+        ):
+            raise ValueError(
+                "NatNetConfig.recv_buffer_bytes must be None or an int in 1024..2**31-1, "
+                f"got {self.recv_buffer_bytes!r}"
+            )
+        object.__setattr__(self, "_axes", (sx, ix, sy, iy, sf, jf, up))
+
+
+def _rotate(q: Quat, v: Vec3) -> Vec3:
+    """Rotate ``v`` by the quaternion ``q`` = (qx, qy, qz, qw), normalised first.
+
+    A zero or non-finite quaternion gives a NaN vector.
+    """
+    qx, qy, qz, qw = q
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not norm > 0.0 or not math.isfinite(norm):
+        return (math.nan, math.nan, math.nan)
+    qx, qy, qz, qw = qx / norm, qy / norm, qz / norm, qw / norm
+    vx, vy, vz = v
+    # t = 2 q_vec x v ; v' = v + qw t + q_vec x t
+    tx = 2.0 * (qy * vz - qz * vy)
+    ty = 2.0 * (qz * vx - qx * vz)
+    tz = 2.0 * (qx * vy - qy * vx)
+    return (
+        vx + qw * tx + (qy * tz - qz * ty),
+        vy + qw * ty + (qz * tx - qx * tz),
+        vz + qw * tz + (qx * ty - qy * tx),
+    )
+
+
+def _wrap(angle: float) -> float:
+    """Wrap to (-pi, pi]; NaN stays NaN."""
+    wrapped = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def rigid_body_to_platform_pose(
+    body: NatNetRigidBody, config: NatNetConfig
+) -> tuple[float, float, float]:
+    """Map a rigid body's pose to ``(x_m, y_m, heading_rad)`` in the platform plane."""
+    sx, ix, sy, iy, sf, jf, _up = config._axes
+    pos = body.position
+    forward = [0.0, 0.0, 0.0]
+    forward[jf] = sf
+    f = _rotate(body.orientation, (forward[0], forward[1], forward[2]))
+    heading = math.atan2(sy * f[iy], sx * f[ix])
+    return (
+        config.origin_x_m + sx * pos[ix] * config.position_scale,
+        config.origin_y_m + sy * pos[iy] * config.position_scale,
+        _wrap(heading + config.heading_offset_rad),
+    )
+
+
+def platform_pose_to_rigid_body(
+    body_id: int,
+    x_m: float,
+    y_m: float,
+    heading_rad: float,
+    config: NatNetConfig,
+    *,
+    height_m: float = 1.0,
+    mean_error: float = 0.0,
+    tracking_valid: bool = True,
+) -> NatNetRigidBody:
+    """Inverse of :func:`rigid_body_to_platform_pose` (for emulators and tests).
+
+    The body is placed ``height_m`` up and rotated about the up axis only.
+    """
+    sx, ix, sy, iy, sf, jf, up = config._axes
+    pos = [0.0, 0.0, 0.0]
+    pos[ix] = (x_m - config.origin_x_m) / (sx * config.position_scale)
+    pos[iy] = (y_m - config.origin_y_m) / (sy * config.position_scale)
+    pos[up] = height_m / config.position_scale
+    # Heading at identity orientation, and the sense (+1/-1) in which a positive rotation
+    # about the OptiTrack up axis turns the platform heading (depends on mapping handedness).
+    forward = [0.0, 0.0, 0.0]
+    forward[jf] = sf
+    h0 = math.atan2(sy * forward[iy], sx * forward[ix])
+    axis = [0.0, 0.0, 0.0]
+    axis[up] = 1.0
+    quarter = math.sqrt(0.5)
+    q90 = (axis[0] * quarter, axis[1] * quarter, axis[2] * quarter, quarter)
+    f90 = _rotate(q90, (forward[0], forward[1], forward[2]))
+    sense = 1.0 if _wrap(math.atan2(sy * f90[iy], sx * f90[ix]) - h0) > 0 else -1.0
+    phi = sense * (heading_rad - config.heading_offset_rad - h0)
+    s, c = math.sin(phi / 2.0), math.cos(phi / 2.0)
+    return NatNetRigidBody(
+        id=body_id,
+        position=(pos[0], pos[1], pos[2]),
+        orientation=(axis[0] * s, axis[1] * s, axis[2] * s, c),
+        mean_error=mean_error,
+        params=0x01 if tracking_valid else 0x00,
+    )
+
+
+# --------------------------------------------------------------------------- source
+
+_MAX_UDP_PAYLOAD = 65535
+
+
+class NatNetTracker:
+    """Non-blocking NatNet frame-of-data source for one rigid body.
+
+    ``stats`` keys: ``received``, ``accepted``, ``stale_seq`` (frame number not newer),
+    ``resync``, ``not_frame`` (other message ids, e.g. model definitions on the multicast
+    group -- not an error), ``server_info`` (NAT_SERVERINFO replies, see :attr:`server_info`),
+    ``truncated``, ``garbled``, ``oversize``, ``untracked`` (the body is in the frame but its
+    tracking-valid bit is clear), ``body_absent`` (no rigid body with the configured id in the
+    frame), ``socket_error``, ``send_error`` (NAT_CONNECT/NAT_KEEPALIVE not sent),
+    ``internal_error`` (bug guard; stays 0).
+    """
+
+    def __init__(self, config: NatNetConfig | None = None) -> None:
+        self.config = config if config is not None else NatNetConfig()
+        self._stats: dict[str, int] = dict.fromkeys(
+            ("received", "accepted", "stale_seq", "resync", "not_frame", "server_info",
+             "truncated", "garbled", "oversize", "untracked", "body_absent", "socket_error",
+             "send_error", "internal_error"),
+            0,
+        )
+        self._gate = SequenceGate(self.config.seq_resync_s)
+        self._sock: socket.socket | None = open_udp_receiver(
+            self.config.host,
+            self.config.port,
+            multicast_group=self.config.multicast_group,
+            multicast_interface=self.config.multicast_interface,
+            recv_buffer_bytes=self.config.recv_buffer_bytes,
+        )
+        self._address: tuple[str, int] = self._sock.getsockname()[:2]
+        self.last_frame: NatNetFrame | None = None
+        """The last frame that yielded an accepted sample (for diagnostics)."""
+        self.server_info: NatNetServerInfo | None = None
+        """Motive's NAT_SERVERINFO, once received (unicast with ``server_host``)."""
+        self._next_command_s = float("-inf")
+        if self.config.server_host is not None:
+            self._server = (self.config.server_host, self.config.command_port)
+            self._send_command(build_natnet_connect(self.config.version))
+
+    def _send_command(self, packet: bytes) -> None:
+        assert self._sock is not None
+        try:
+            self._sock.sendto(packet, self._server)
+        except OSError:  # includes an unresolvable name: counted, retried next period
+            self._stats["send_error"] += 1
+
+    def _command_channel(self, now_s: float) -> None:
+        """Unicast upkeep: NAT_CONNECT until Motive answers, then NAT_KEEPALIVE, each period."""
+        if self.config.server_host is None or now_s < self._next_command_s:
+            return
+        self._next_command_s = now_s + self.config.keepalive_s
+        if self.server_info is None:
+            self._send_command(build_natnet_connect(self.config.version))
+        else:
+            self._send_command(build_natnet_keepalive())
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound ``(host, port)`` (useful with ``port=0``)."""
+        return self._address
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters by outcome (a copy)."""
+        return dict(self._stats)
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has been called."""
+        return self._sock is None
+
+    def poll(self, now_s: float) -> TrackerSample | None:
+        """Drain the socket; return the newest valid sample of the configured rigid body.
+
+        ``seq`` is the NatNet frame number, ``stamp_s`` Motive's frame time stamp,
+        ``received_s`` is ``now_s``. Returns None if nothing new and valid arrived or if
+        closed. Never raises because of input.
+        """
+        if self._sock is None:
+            return None
+        cfg = self.config
+        self._command_channel(now_s)
+        best: TrackerSample | None = None
+        for data in drain_udp(self._sock, _MAX_UDP_PAYLOAD, cfg.max_datagrams_per_poll,
+                              self._stats):
+            self._stats["received"] += 1
+            if is_oversize(data):
+                self._stats["oversize"] += 1
+                continue
+            try:
+                if data[:2] == b"\x01\x00":  # NAT_SERVERINFO (little-endian u16 id 1)
+                    self.server_info = parse_natnet_server_info(data)
+                    self._stats["server_info"] += 1
+                    continue
+                frame = parse_natnet_frame(data, cfg.version)
+                body = frame.rigid_body(cfg.rigid_body_id)
+                if body is None:
+                    self._stats["body_absent"] += 1
+                    continue
+                if not body.tracking_valid:
+                    self._stats["untracked"] += 1
+                    continue
+                x_m, y_m, heading = rigid_body_to_platform_pose(body, cfg)
+            except NatNetParseError as exc:
+                self._stats[exc.reason] += 1
+                continue
+            except Exception:  # noqa: BLE001 - a parser bug must not stop the control loop
+                self._stats["internal_error"] += 1
+                continue
+            verdict = self._gate.offer(frame.frame_number, now_s)
+            if verdict == "stale":
+                self._stats["stale_seq"] += 1
+                continue
+            if verdict == "resync":
+                self._stats["resync"] += 1
+            self._stats["accepted"] += 1
+            self.last_frame = frame
+            best = TrackerSample(
+                stamp_s=frame.timestamp_s,
+                received_s=float(now_s),
+                seq=frame.frame_number,
+                x_m=x_m,
+                y_m=y_m,
+                heading_rad=heading,
+            )
+        return best
+
+    def close(self) -> None:
+        """Close the socket. Idempotent."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> NatNetTracker:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class NatNetSender:
+    """Sends NatNet frames of data over UDP, like Motive's data stream (emulators and tests)."""
+
+    def __init__(self, host: str, port: int, version: tuple[int, int] = (4, 1)) -> None:
+        validate_host("NatNetSender.host", host)
+        validate_port("NatNetSender.port", port, allow_zero=False)
+        self.version = _check_version(version)
+        self._dest = (host, port)
+        self._sock: socket.socket | None = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    @property
+    def destination(self) -> tuple[str, int]:
+        """The ``(host, port)`` datagrams are sent to."""
+        return self._dest
+
+    def send_frame(
+        self,
+        frame_number: int,
+        rigid_bodies: Sequence[NatNetRigidBody],
+        *,
+        timestamp_s: float,
+        **extra: object,
+    ) -> bytes:
+        """Build (:func:`build_natnet_frame`, this sender's version) and send a frame.
+
+        ``extra`` goes to :func:`build_natnet_frame` (marker sets, skeletons, ...). Returns the
+        packet sent.
+        """
+        packet = build_natnet_frame(
+            frame_number, rigid_bodies, timestamp_s=timestamp_s, version=self.version,
+            **extra,  # type: ignore[arg-type]
+        )
+        self.send_raw(packet)
+        return packet
+
+    def send_raw(self, data: bytes) -> None:
+        """Send arbitrary bytes as one datagram (for testing malformed input)."""
+        if self._sock is None:
+            raise ValueError("NatNetSender is closed")
+        self._sock.sendto(data, self._dest)
+
+    def close(self) -> None:
+        """Close the socket. Idempotent."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> NatNetSender:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

@@ -1,0 +1,328 @@
+"""UDP JSON tracker source: one small JSON object per datagram.
+
+Wire format (see ``docs/wire-formats.md``), UTF-8, one object per UDP datagram::
+
+    {"t": 12.345, "seq": 1042, "x": 0.12, "y": -0.03, "heading": 1.5708}
+
+``t`` is the sender's time stamp in seconds (any clock of the sender), ``seq`` an integer that
+increases by at least one per sample, ``x``/``y`` the walker position in metres in the absolute
+(camera) frame, ``heading`` the walker orientation in radians (counter-clockwise from +x).
+Extra keys are ignored. ``NaN``/``Infinity``/``-Infinity`` literals are accepted and passed
+through unchanged: rejecting non-finite poses is the safety supervisor's job, not the parser's.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+from cybercarpet.live.tracker import (
+    SequenceGate,
+    drain_udp,
+    is_oversize,
+    open_udp_receiver,
+    validate_host,
+    validate_port,
+)
+from cybercarpet.live.types import TrackerSample
+
+__all__ = [
+    "REASONS",
+    "TrackerDatagramError",
+    "UdpJsonTracker",
+    "UdpJsonTrackerConfig",
+    "UdpJsonTrackerSender",
+    "encode_tracker_datagram",
+    "parse_tracker_datagram",
+]
+
+NUMBER_KEYS = ("t", "x", "y", "heading")
+"""Keys whose value must be a JSON number (int or float, never true/false)."""
+
+REASONS = (
+    "not_utf8",  # bytes are not valid UTF-8
+    "not_json",  # not parseable as JSON (includes absurd nesting)
+    "not_object",  # valid JSON but not an object, e.g. a list or a number
+    "missing_key",  # one of t, seq, x, y, heading is absent
+    "wrong_type",  # seq not an int, or a number key not a number (bool counts as wrong)
+    "bad_number",  # an integer too large to convert to a float
+    "oversize",  # datagram longer than max_datagram_bytes
+)
+"""Reasons a datagram is rejected before sequencing; each is a key of ``UdpJsonTracker.stats``."""
+
+
+class TrackerDatagramError(ValueError):
+    """A datagram that is not a valid tracker sample; ``reason`` is one of :data:`REASONS`."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+def parse_tracker_datagram(data: bytes, received_s: float) -> TrackerSample:
+    """Decode one datagram into a :class:`TrackerSample` received at local time ``received_s``.
+
+    Raises :class:`TrackerDatagramError` (and nothing else) for any malformed input. Numbers
+    are returned as ``float`` (``seq`` as ``int``); non-finite values are kept.
+    """
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise TrackerDatagramError("not_utf8", str(exc)) from None
+    try:
+        obj = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise TrackerDatagramError("not_json", str(exc)) from None
+    if not isinstance(obj, dict):
+        raise TrackerDatagramError("not_object", f"top level is {type(obj).__name__}")
+    for key in ("seq", *NUMBER_KEYS):
+        if key not in obj:
+            raise TrackerDatagramError("missing_key", f"no {key!r}")
+    seq = obj["seq"]
+    if isinstance(seq, bool) or not isinstance(seq, int):
+        raise TrackerDatagramError("wrong_type", f"'seq' must be an integer, got {seq!r:.40}")
+    values: dict[str, float] = {}
+    for key in NUMBER_KEYS:
+        value = obj[key]
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TrackerDatagramError(
+                "wrong_type", f"{key!r} must be a number, got {type(value).__name__}"
+            )
+        try:
+            values[key] = float(value)
+        except OverflowError:
+            raise TrackerDatagramError("bad_number", f"{key!r} does not fit a float") from None
+    return TrackerSample(
+        stamp_s=values["t"],
+        received_s=float(received_s),
+        seq=seq,
+        x_m=values["x"],
+        y_m=values["y"],
+        heading_rad=values["heading"],
+    )
+
+
+def encode_tracker_datagram(*, t: float, seq: int, x: float, y: float, heading: float) -> bytes:
+    """Encode one sample in the UDP JSON tracker wire format (compact UTF-8 JSON)."""
+    if isinstance(seq, bool) or not isinstance(seq, int):
+        raise TypeError(f"seq must be an int, got {seq!r}")
+    obj = {"t": float(t), "seq": seq, "x": float(x), "y": float(y), "heading": float(heading)}
+    return json.dumps(obj, separators=(",", ":")).encode("utf-8")
+
+
+@dataclass(frozen=True, slots=True)
+class UdpJsonTrackerConfig:
+    """Where the UDP JSON tracker listens and how it filters.
+
+    host: local address to bind (``"127.0.0.1"`` = this machine only; ``"0.0.0.0"`` = all
+        interfaces, needed when the tracker bridge runs on another computer).
+    port: local UDP port; 0 lets the OS choose (read it back from ``UdpJsonTracker.address``).
+    max_datagram_bytes: longer datagrams are dropped as ``oversize`` (64..65507).
+    max_datagrams_per_poll: upper bound on datagrams read in one ``poll`` so that a flood
+        cannot stall the control loop; the rest wait for the next poll (>= 1).
+    seq_resync_s: after this many seconds without an accepted sample, accept any ``seq`` (the
+        sender restarted and counts from 0 again); None = never (> 0 or None).
+    recv_buffer_bytes: SO_RCVBUF to request, or None for the OS default.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 5550
+    max_datagram_bytes: int = 1024
+    max_datagrams_per_poll: int = 1024
+    seq_resync_s: float | None = 1.0
+    recv_buffer_bytes: int | None = None
+
+    def __post_init__(self) -> None:
+        validate_host("UdpJsonTrackerConfig.host", self.host)
+        validate_port("UdpJsonTrackerConfig.port", self.port, allow_zero=True)
+        _check_int_range("UdpJsonTrackerConfig.max_datagram_bytes", self.max_datagram_bytes,
+                         64, 65507)
+        _check_int_range("UdpJsonTrackerConfig.max_datagrams_per_poll",
+                         self.max_datagrams_per_poll, 1, 1_000_000)
+        _check_optional_positive("UdpJsonTrackerConfig.seq_resync_s", self.seq_resync_s)
+        if self.recv_buffer_bytes is not None:
+            _check_int_range("UdpJsonTrackerConfig.recv_buffer_bytes", self.recv_buffer_bytes,
+                             1024, 2**31 - 1)
+
+
+def _check_int_range(field: str, value: object, low: int, high: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ValueError(f"{field} must be an int in {low}..{high}, got {value!r}")
+
+
+def _check_optional_positive(field: str, value: object) -> None:
+    if value is None:
+        return
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ValueError(f"{field} must be None or a finite number of seconds > 0, got {value!r}")
+
+
+class UdpJsonTracker:
+    """Non-blocking UDP JSON tracker source (see module docstring for the wire format).
+
+    ``stats`` keys: ``received`` (datagrams read), ``accepted`` (valid and newer than the last
+    accepted; includes ``resync``), ``stale_seq`` (valid but duplicate/out-of-order, dropped),
+    ``resync``, ``socket_error``, ``internal_error`` (a bug guard; should stay 0), and one key per
+    entry of :data:`REASONS`.
+    """
+
+    def __init__(self, config: UdpJsonTrackerConfig | None = None) -> None:
+        self.config = config if config is not None else UdpJsonTrackerConfig()
+        self._stats: dict[str, int] = dict.fromkeys(
+            ("received", "accepted", "stale_seq", "resync", "socket_error", "internal_error",
+             *REASONS),
+            0,
+        )
+        self._gate = SequenceGate(self.config.seq_resync_s)
+        self._sock: socket.socket | None = open_udp_receiver(
+            self.config.host, self.config.port, recv_buffer_bytes=self.config.recv_buffer_bytes
+        )
+        self._address: tuple[str, int] = self._sock.getsockname()[:2]
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound ``(host, port)`` (useful with ``port=0``)."""
+        return self._address
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters by outcome (a copy)."""
+        return dict(self._stats)
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has been called."""
+        return self._sock is None
+
+    def poll(self, now_s: float) -> TrackerSample | None:
+        """Drain the socket; return the newest valid sample that arrived since the last poll.
+
+        ``received_s`` of the sample is ``now_s`` (the drain time). Returns None if nothing new
+        and valid arrived, or if the tracker is closed. Never raises because of input.
+        """
+        if self._sock is None:
+            return None
+        best: TrackerSample | None = None
+        for data in drain_udp(
+            self._sock, self.config.max_datagram_bytes, self.config.max_datagrams_per_poll,
+            self._stats,
+        ):
+            self._stats["received"] += 1
+            if is_oversize(data):
+                self._stats["oversize"] += 1
+                continue
+            try:
+                sample = parse_tracker_datagram(data, now_s)
+            except TrackerDatagramError as exc:
+                self._stats[exc.reason] += 1
+                continue
+            except Exception:  # noqa: BLE001 - a parser bug must not stop the control loop
+                self._stats["internal_error"] += 1
+                continue
+            verdict = self._gate.offer(sample.seq, now_s)
+            if verdict == "stale":
+                self._stats["stale_seq"] += 1
+                continue
+            if verdict == "resync":
+                self._stats["resync"] += 1
+            self._stats["accepted"] += 1
+            best = sample  # the gate only lets through increasing seqs (or a resync restart)
+        return best
+
+    def close(self) -> None:
+        """Close the socket. Idempotent."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> UdpJsonTracker:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+class UdpJsonTrackerSender:
+    """Sends tracker samples in the UDP JSON wire format (for emulators, bridges and tests).
+
+    Sending is blocking-free in practice (UDP); errors raise OSError -- this helper is not part
+    of the control loop.
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        validate_host("UdpJsonTrackerSender.host", host)
+        validate_port("UdpJsonTrackerSender.port", port, allow_zero=False)
+        self._dest = (host, port)
+        self._sock: socket.socket | None = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._seq = 0
+
+    @property
+    def destination(self) -> tuple[str, int]:
+        """The ``(host, port)`` datagrams are sent to."""
+        return self._dest
+
+    def send(
+        self,
+        *,
+        x: float,
+        y: float,
+        heading: float,
+        t: float,
+        seq: int | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> int:
+        """Send one sample; ``seq`` defaults to one more than the last sent. Returns the seq.
+
+        ``extra`` keys are added to the object (receivers ignore them), e.g. a sender id.
+        """
+        if seq is None:
+            seq = self._seq + 1
+        if isinstance(seq, bool) or not isinstance(seq, int):
+            raise TypeError(f"seq must be an int, got {seq!r}")
+        obj: dict[str, Any] = dict(extra) if extra else {}
+        obj.update(t=float(t), seq=seq, x=float(x), y=float(y), heading=float(heading))
+        self.send_raw(json.dumps(obj, separators=(",", ":")).encode("utf-8"))
+        self._seq = seq
+        return seq
+
+    def send_sample(self, sample: TrackerSample) -> None:
+        """Send a :class:`TrackerSample` (its ``stamp_s`` becomes ``t``)."""
+        self.send(x=sample.x_m, y=sample.y_m, heading=sample.heading_rad, t=sample.stamp_s,
+                  seq=sample.seq)
+
+    def send_raw(self, data: bytes) -> None:
+        """Send arbitrary bytes as one datagram (for testing malformed input)."""
+        if self._sock is None:
+            raise ValueError("UdpJsonTrackerSender is closed")
+        self._sock.sendto(data, self._dest)
+
+    def close(self) -> None:
+        """Close the socket. Idempotent."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> UdpJsonTrackerSender:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

@@ -1,0 +1,541 @@
+"""Tests of the NatNet frame builder/parser and the NatNet tracker source (loopback only)."""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from collections.abc import Iterator
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cybercarpet.live.tracker import TrackerSource
+from cybercarpet.live.tracker.natnet import (
+    NAT_CONNECT,
+    NAT_FRAMEOFDATA,
+    NAT_KEEPALIVE,
+    NAT_SERVERINFO,
+    NatNetAnalogDevice,
+    NatNetAsset,
+    NatNetConfig,
+    NatNetFrame,
+    NatNetLabeledMarker,
+    NatNetMarkerSet,
+    NatNetParseError,
+    NatNetRigidBody,
+    NatNetSender,
+    NatNetServerInfo,
+    NatNetSkeleton,
+    NatNetTracker,
+    build_natnet_connect,
+    build_natnet_frame,
+    build_natnet_keepalive,
+    build_natnet_server_info,
+    parse_natnet_frame,
+    parse_natnet_server_info,
+    platform_pose_to_rigid_body,
+    rigid_body_to_platform_pose,
+)
+from cybercarpet.live.types import TrackerSample
+
+LOOPBACK = "127.0.0.1"
+VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
+REASONS = ("not_frame", "truncated", "garbled")
+
+
+def quat_about(axis: tuple[float, float, float], angle_rad: float) -> tuple[float, ...]:
+    s = math.sin(angle_rad / 2.0)
+    return (axis[0] * s, axis[1] * s, axis[2] * s, math.cos(angle_rad / 2.0))
+
+
+def quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, ...]:
+    """Hamilton product a*b of (x, y, z, w) quaternions (b applied first)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def angle_diff(a: float, b: float) -> float:
+    return abs(math.remainder(a - b, 2.0 * math.pi))
+
+
+def full_frame_kwargs(version: tuple[int, int]) -> dict:
+    """Every section populated (float32-exact values, so the round trip is exact)."""
+    bone = NatNetRigidBody(101, (0.5, 1.25, -0.75), (0.0, 0.0, 0.0, 1.0), 0.001953125, 1)
+    kwargs: dict = {
+        "marker_sets": (
+            NatNetMarkerSet("walker", ((0.5, 1.0, 1.5), (2.0, 2.5, -3.0))),
+            NatNetMarkerSet("all", ()),
+        ),
+        "unlabeled_markers": ((1.0, 2.0, 3.0),),
+        "skeletons": (NatNetSkeleton(7, (bone, bone)),),
+        "labeled_markers": (
+            NatNetLabeledMarker(0x00010002, (0.25, 0.5, 0.75), 0.015625, 0x0A, 0.0009765625),
+        ),
+        "force_plates": (NatNetAnalogDevice(1, ((1.0, 2.0, 3.0), (4.0,))),),
+        "devices": (NatNetAnalogDevice(2, ((), (-1.5,))),),
+        "timecode": 0x01020304,
+        "timecode_sub": 5,
+        "stamp_camera_mid_exposure": 2**63 + 11,
+        "stamp_data_received": 123456789012,
+        "stamp_transmit": 123456789999,
+        "params": 0x02,
+    }
+    if version >= (4, 1):
+        kwargs["assets"] = (
+            NatNetAsset(3, (bone,), (NatNetLabeledMarker(9, (1.0, 1.0, 1.0), 0.5, 1, 0.25),)),
+        )
+        kwargs["precision_timestamp_secs"] = 1_700_000_000
+        kwargs["precision_timestamp_frac_secs"] = 2**31
+    return kwargs
+
+
+WALKER = NatNetRigidBody(1, (0.5, 1.75, -0.25), quat_about((0.0, 1.0, 0.0), math.pi / 2), 0.0005)
+
+
+# --------------------------------------------------------------------------- builder / parser
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_build_then_parse_gives_back_every_field(version: tuple[int, int]) -> None:
+    kwargs = full_frame_kwargs(version)
+    other = NatNetRigidBody(2, (-1.0, 0.0, 2.0), (0.5, 0.5, 0.5, 0.5), 0.0, 0)
+    packet = build_natnet_frame(4242, [other, WALKER], timestamp_s=1234.5678, version=version,
+                                **kwargs)
+    message_id, nbytes = struct.unpack_from("<HH", packet)
+    assert message_id == NAT_FRAMEOFDATA and nbytes == len(packet) - 4
+    frame = parse_natnet_frame(packet, version)
+    walker_f32 = NatNetRigidBody(
+        WALKER.id,
+        WALKER.position,
+        tuple(struct.unpack("<4f", struct.pack("<4f", *WALKER.orientation))),
+        struct.unpack("<f", struct.pack("<f", WALKER.mean_error))[0],
+        WALKER.params,
+    )
+    assert frame == NatNetFrame(4242, (other, walker_f32), 1234.5678, **kwargs)
+    assert frame.rigid_body(1) == walker_f32 and frame.rigid_body(99) is None
+
+
+def test_versions_3_0_to_4_0_share_a_layout_and_4_1_differs() -> None:
+    kwargs = full_frame_kwargs((4, 0))
+    packets = {v: build_natnet_frame(1, [WALKER], version=v, **kwargs) for v in VERSIONS[:3]}
+    assert len(set(packets.values())) == 1
+    with pytest.raises(NatNetParseError):
+        parse_natnet_frame(packets[(4, 0)], (4, 1))
+    with pytest.raises(NatNetParseError):
+        parse_natnet_frame(build_natnet_frame(1, [WALKER], version=(4, 1)), (4, 0))
+
+
+def test_minimal_frame_sizes_match_the_layout() -> None:
+    # header 4 + frame no. 4 + 8 counts x 4 + suffix (4+4+8+3*8) + params 2 + eod 4
+    assert len(build_natnet_frame(0, version=(3, 0))) == 4 + 4 + 7 * 4 + 40 + 6
+    # 4.1: + asset count, + 8 section byte counts, + precision stamps 8
+    assert len(build_natnet_frame(0, version=(4, 1))) == 4 + 4 + 8 * 8 + 40 + 8 + 6
+    one_body = len(build_natnet_frame(0, [WALKER], version=(3, 0)))
+    assert one_body - len(build_natnet_frame(0, version=(3, 0))) == 4 + 12 + 16 + 4 + 2
+
+
+def test_builder_rejects_what_the_layout_cannot_carry() -> None:
+    with pytest.raises(ValueError, match="4.1"):
+        build_natnet_frame(1, version=(4, 0), assets=(NatNetAsset(1),))
+    with pytest.raises(ValueError, match="65535"):
+        build_natnet_frame(1, unlabeled_markers=[(0.0, 0.0, 0.0)] * 6000)
+    with pytest.raises(ValueError, match="version"):
+        build_natnet_frame(1, version=(2, 9))
+
+
+@pytest.mark.parametrize("version", [(3, 0), (4, 1)])
+def test_every_truncation_is_rejected_as_truncated(version: tuple[int, int]) -> None:
+    packet = build_natnet_frame(9, [WALKER], version=version, **full_frame_kwargs(version))
+    for cut in range(len(packet)):
+        with pytest.raises(NatNetParseError) as info:
+            parse_natnet_frame(packet[:cut], version)
+        assert info.value.reason == "truncated"
+        # the same cut with the header byte count patched to match: still rejected
+        if cut >= 4:
+            patched = struct.pack("<HH", NAT_FRAMEOFDATA, cut - 4) + packet[4:cut]
+            with pytest.raises(NatNetParseError) as info:
+                parse_natnet_frame(patched, version)
+            assert info.value.reason in ("truncated", "garbled")
+
+
+def test_garbled_packets_are_rejected() -> None:
+    v = (4, 1)
+    packet = build_natnet_frame(9, [WALKER], version=v)
+    with pytest.raises(NatNetParseError, match="garbled"):
+        parse_natnet_frame(packet + b"\0", v)  # bytes beyond the header's byte count
+    trailing = struct.pack("<HH", NAT_FRAMEOFDATA, len(packet) - 4 + 2) + packet[4:] + b"xx"
+    with pytest.raises(NatNetParseError, match="garbled"):
+        parse_natnet_frame(trailing, v)  # bytes after the end-of-data tag
+    # rigid-body section byte count (after 2 empty sections of 8 bytes and the rb count)
+    offset = 4 + 4 + 8 + 8 + 4
+    wrong = bytearray(packet)
+    struct.pack_into("<i", wrong, offset, 1)
+    with pytest.raises(NatNetParseError, match="garbled"):
+        parse_natnet_frame(bytes(wrong), v)
+    negative = bytearray(packet)
+    struct.pack_into("<i", negative, offset - 4, -1)
+    with pytest.raises(NatNetParseError, match="garbled"):
+        parse_natnet_frame(bytes(negative), v)
+    with pytest.raises(NatNetParseError, match="not_frame"):
+        parse_natnet_frame(struct.pack("<HH", 5, 0), v)
+
+
+@pytest.mark.parametrize("version", [(3, 0), (4, 1)])
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=400))
+def test_random_bytes_only_raise_parse_errors(version: tuple[int, int], data: bytes) -> None:
+    for packet in (data, struct.pack("<HH", NAT_FRAMEOFDATA, len(data)) + data):
+        try:
+            frame = parse_natnet_frame(packet, version)
+        except NatNetParseError as exc:
+            assert exc.reason in REASONS
+        else:
+            assert_well_typed_frame(frame)
+
+
+@pytest.mark.parametrize("version", [(3, 0), (4, 1)])
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_mutated_frames_only_raise_parse_errors(version: tuple[int, int], data) -> None:
+    packet = bytearray(
+        build_natnet_frame(9, [WALKER, WALKER], version=version, **full_frame_kwargs(version))
+    )
+    for _ in range(data.draw(st.integers(1, 4))):
+        packet[data.draw(st.integers(0, len(packet) - 1))] = data.draw(st.integers(0, 255))
+    try:
+        frame = parse_natnet_frame(bytes(packet), version)
+    except NatNetParseError as exc:
+        assert exc.reason in REASONS
+    else:
+        assert_well_typed_frame(frame)
+
+
+def assert_well_typed_frame(frame: NatNetFrame) -> None:
+    assert type(frame.frame_number) is int and type(frame.timestamp_s) is float
+    for body in frame.rigid_bodies:
+        assert type(body.id) is int and type(body.params) is int
+        assert all(type(v) is float for v in (*body.position, *body.orientation))
+
+
+# --------------------------------------------------------------------------- axis mapping
+
+Y_UP = (0.0, 1.0, 0.0)
+
+
+@pytest.mark.parametrize("degrees", [0, 30, 90, 135, 180, -90, -45, 270])
+def test_rotation_about_up_axis_gives_that_heading(degrees: float) -> None:
+    body = NatNetRigidBody(1, (0.0, 1.0, 0.0), quat_about(Y_UP, math.radians(degrees)))
+    _, _, heading = rigid_body_to_platform_pose(body, NatNetConfig())
+    assert angle_diff(heading, math.radians(degrees)) < 1e-12
+    assert -math.pi < heading <= math.pi
+
+
+def test_plus_90_about_up_gives_plus_pi_over_2_and_position_mapping() -> None:
+    x, y, heading = rigid_body_to_platform_pose(WALKER, NatNetConfig())
+    assert (x, y) == (0.5, 0.25)  # platform x = OptiTrack x, platform y = -OptiTrack z
+    assert heading == pytest.approx(math.pi / 2, abs=1e-12)
+
+
+@pytest.mark.parametrize("tilt_deg", [-40, -10, 10, 40])
+@pytest.mark.parametrize("yaw_deg", [0, 60, 150, -120])
+def test_heading_ignores_pitch_and_roll(tilt_deg: float, yaw_deg: float) -> None:
+    yaw = quat_about(Y_UP, math.radians(yaw_deg))
+    for tilt_axis in ((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)):  # roll about forward, pitch about side
+        q = quat_mul(yaw, quat_about(tilt_axis, math.radians(tilt_deg)))
+        _, _, heading = rigid_body_to_platform_pose(
+            NatNetRigidBody(1, (0.0, 0.0, 0.0), q), NatNetConfig()
+        )
+        assert angle_diff(heading, math.radians(yaw_deg)) < 1e-9
+
+
+def test_non_unit_and_degenerate_quaternions() -> None:
+    scaled = tuple(2.0 * c for c in quat_about(Y_UP, 1.0))
+    _, _, heading = rigid_body_to_platform_pose(NatNetRigidBody(1, (0, 0, 0), scaled),
+                                                NatNetConfig())
+    assert heading == pytest.approx(1.0)
+    for bad in ((0.0, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0)):
+        _, _, heading = rigid_body_to_platform_pose(NatNetRigidBody(1, (0, 0, 0), bad),
+                                                    NatNetConfig())
+        assert math.isnan(heading)  # left for the safety supervisor to reject
+
+
+@pytest.mark.parametrize(
+    ("config", "axis", "position", "expected_xy"),
+    [
+        # Z-up stream (Motive "Z up" setting): platform = OptiTrack x, y
+        (NatNetConfig(platform_x="+x", platform_y="+y"), (0.0, 0.0, 1.0), (1.0, 2.0, 3.0),
+         (1.0, 2.0)),
+        # platform x along OptiTrack +z, y along +x: (z, x, y) is right-handed too
+        (NatNetConfig(platform_x="+z", platform_y="x", forward_axis="+z"), Y_UP,
+         (1.0, 2.0, 3.0), (3.0, 1.0)),
+        # millimetre stream
+        (NatNetConfig(position_scale=0.001), Y_UP, (1000.0, 5.0, -2000.0), (1.0, 2.0)),
+    ],
+)
+def test_configurable_axis_mapping(
+    config: NatNetConfig, axis: tuple[float, float, float], position: tuple, expected_xy: tuple
+) -> None:
+    body = NatNetRigidBody(1, position, quat_about(axis, math.pi / 2))
+    x, y, heading = rigid_body_to_platform_pose(body, config)
+    assert (x, y) == pytest.approx(expected_xy)
+    assert heading == pytest.approx(math.pi / 2)
+
+
+def test_origin_offset_is_added() -> None:
+    body = NatNetRigidBody(1, (1.0, 0.0, 2.0))
+    x, y, _ = rigid_body_to_platform_pose(body, NatNetConfig(origin_x_m=0.5, origin_y_m=-0.25))
+    assert (x, y) == (1.5, -2.25)
+
+
+def test_heading_offset_is_added_and_wrapped() -> None:
+    body = NatNetRigidBody(1, (0, 0, 0), quat_about(Y_UP, math.radians(170)))
+    _, _, heading = rigid_body_to_platform_pose(
+        body, NatNetConfig(heading_offset_rad=math.radians(20))
+    )
+    assert heading == pytest.approx(math.radians(-170))
+
+
+MAPPINGS = [
+    NatNetConfig(),
+    NatNetConfig(platform_x="+x", platform_y="+y"),
+    NatNetConfig(platform_x="-x", platform_y="+z", forward_axis="-z", heading_offset_rad=0.4),
+    NatNetConfig(platform_x="+y", platform_y="+x", forward_axis="+y", position_scale=0.001),
+    NatNetConfig(origin_x_m=1.5, origin_y_m=-0.5, heading_offset_rad=-3.0),
+]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    config=st.sampled_from(MAPPINGS),
+    x=st.floats(-5, 5),
+    y=st.floats(-5, 5),
+    heading=st.floats(-math.pi, math.pi),
+)
+def test_platform_pose_to_rigid_body_inverts_the_mapping(
+    config: NatNetConfig, x: float, y: float, heading: float
+) -> None:
+    body = platform_pose_to_rigid_body(7, x, y, heading, config)
+    x2, y2, h2 = rigid_body_to_platform_pose(body, config)
+    assert x2 == pytest.approx(x, abs=1e-9) and y2 == pytest.approx(y, abs=1e-9)
+    assert angle_diff(h2, heading) < 1e-9
+
+
+# --------------------------------------------------------------------------- the source
+
+
+@pytest.fixture(params=[(3, 1), (4, 1)], ids=["natnet3.1", "natnet4.1"])
+def version(request: pytest.FixtureRequest) -> tuple[int, int]:
+    return request.param
+
+
+@pytest.fixture
+def tracker(version: tuple[int, int]) -> Iterator[NatNetTracker]:
+    config = NatNetConfig(host=LOOPBACK, port=0, rigid_body_id=1, version=version)
+    with NatNetTracker(config) as trk:
+        yield trk
+
+
+@pytest.fixture
+def sender(tracker: NatNetTracker, version: tuple[int, int]) -> Iterator[NatNetSender]:
+    with NatNetSender(*tracker.address, version=version) as snd:
+        yield snd
+
+
+def poll_until_received(
+    tracker: NatNetTracker, n_received: int, now_s: float | None = None, timeout_s: float = 2.0
+) -> list[TrackerSample]:
+    samples: list[TrackerSample] = []
+    deadline = time.monotonic() + timeout_s
+    while True:
+        sample = tracker.poll(time.monotonic() if now_s is None else now_s)
+        if sample is not None:
+            samples.append(sample)
+        if tracker.stats["received"] >= n_received:
+            return samples
+        if time.monotonic() > deadline:
+            raise AssertionError(f"only {tracker.stats['received']} of {n_received} datagrams")
+        time.sleep(0.001)
+
+
+def test_source_yields_the_rigid_body_pose(
+    tracker: NatNetTracker, sender: NatNetSender, version: tuple[int, int]
+) -> None:
+    assert isinstance(tracker, TrackerSource)
+    decoy = NatNetRigidBody(2, (9.0, 9.0, 9.0))
+    sender.send_frame(1000, [decoy, WALKER], timestamp_s=12.5, **full_frame_kwargs(version))
+    (sample,) = poll_until_received(tracker, 1, now_s=3.0)
+    assert sample.seq == 1000 and sample.stamp_s == 12.5 and sample.received_s == 3.0
+    assert (sample.x_m, sample.y_m) == (0.5, 0.25)
+    assert sample.heading_rad == pytest.approx(math.pi / 2, abs=1e-6)  # float32 quaternion
+    assert type(sample.seq) is int and type(sample.x_m) is float
+    assert tracker.stats["accepted"] == 1
+    assert tracker.last_frame is not None and tracker.last_frame.frame_number == 1000
+
+
+def test_emulated_walker_round_trip(tracker: NatNetTracker, sender: NatNetSender) -> None:
+    for k, (x, y, h) in enumerate([(0.1, 0.2, 0.3), (-1.0, 0.5, -2.0), (0.0, 0.0, 3.0)]):
+        body = platform_pose_to_rigid_body(1, x, y, h, tracker.config)
+        sender.send_frame(k + 1, [body], timestamp_s=0.01 * k)
+        (sample,) = poll_until_received(tracker, k + 1)
+        assert (sample.x_m, sample.y_m) == pytest.approx((x, y), abs=1e-6)
+        assert angle_diff(sample.heading_rad, h) < 1e-6
+
+
+def test_untracked_and_absent_bodies_give_no_sample(
+    tracker: NatNetTracker, sender: NatNetSender
+) -> None:
+    lost = NatNetRigidBody(1, (0.0, 0.0, 0.0), params=0x00)
+    sender.send_frame(1, [lost], timestamp_s=0.0)
+    sender.send_frame(2, [NatNetRigidBody(5, (0.0, 0.0, 0.0))], timestamp_s=0.0)
+    sender.send_frame(3, [], timestamp_s=0.0)
+    assert poll_until_received(tracker, 3) == []
+    stats = tracker.stats
+    assert stats["untracked"] == 1 and stats["body_absent"] == 2 and stats["accepted"] == 0
+    sender.send_frame(4, [WALKER], timestamp_s=0.0)
+    assert [s.seq for s in poll_until_received(tracker, 4)] == [4]
+
+
+def test_newest_frame_selected_and_out_of_order_dropped(
+    tracker: NatNetTracker, sender: NatNetSender
+) -> None:
+    for frame_number in (10, 12, 11, 12):
+        sender.send_frame(frame_number, [WALKER], timestamp_s=frame_number / 100)
+    samples = poll_until_received(tracker, 4)
+    assert samples[-1].seq == 12 and samples[-1].stamp_s == 0.12
+    assert tracker.stats["stale_seq"] == 2 and tracker.stats["accepted"] == 2
+
+
+def test_bad_packets_are_counted_and_dropped(
+    tracker: NatNetTracker, sender: NatNetSender, version: tuple[int, int]
+) -> None:
+    good = build_natnet_frame(5, [WALKER], version=version)
+    sender.send_raw(good[:-7])  # truncated
+    sender.send_raw(good[:3])  # shorter than the header
+    sender.send_raw(good + b"\x00\x00")  # garbled: longer than its byte count
+    sender.send_raw(struct.pack("<HH", 5, 4) + b"ABCD")  # NAT_MODELDEF: not a frame
+    sender.send_raw(b"")
+    assert poll_until_received(tracker, 5) == []
+    stats = tracker.stats
+    assert (stats["truncated"], stats["garbled"], stats["not_frame"]) == (3, 1, 1)
+    sender.send_raw(good)
+    assert [s.seq for s in poll_until_received(tracker, 6)] == [5]
+    assert tracker.stats["internal_error"] == 0
+
+
+@settings(
+    max_examples=40,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(st.lists(st.binary(max_size=600), min_size=1, max_size=4))
+def test_random_datagrams_through_the_socket_never_raise(
+    tracker: NatNetTracker, sender: NatNetSender, datagrams: list[bytes]
+) -> None:
+    before = tracker.stats["received"]
+    for data in datagrams:
+        sender.send_raw(struct.pack("<HH", NAT_FRAMEOFDATA, len(data)) + data)
+    for sample in poll_until_received(tracker, before + len(datagrams)):
+        assert type(sample.seq) is int and type(sample.x_m) is float
+    assert tracker.stats["internal_error"] == 0
+
+
+@pytest.fixture
+def fake_motive() -> Iterator[socket.socket]:
+    """A UDP socket standing in for Motive's command port."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind((LOOPBACK, 0))
+    sock.settimeout(2.0)
+    yield sock
+    sock.close()
+
+
+def test_unicast_connect_keepalive_and_server_info(fake_motive: socket.socket) -> None:
+    config = NatNetConfig(host=LOOPBACK, port=0, version=(4, 1), server_host=LOOPBACK,
+                          command_port=fake_motive.getsockname()[1], keepalive_s=0.5)
+    with NatNetTracker(config) as trk:
+        packet, client = fake_motive.recvfrom(4096)  # sent at construction
+        assert client == trk.address
+        assert packet == build_natnet_connect((4, 1))
+        assert struct.unpack_from("<HH", packet) == (NAT_CONNECT, 271)
+        assert packet[4:8] == b"Ping" and packet[4 + 265 : 4 + 267] == bytes((4, 1))
+        assert trk.poll(10.0) is None  # no answer yet: NAT_CONNECT again
+        assert fake_motive.recvfrom(4096)[0] == packet
+        fake_motive.sendto(build_natnet_server_info("Motive", (3, 1, 2, 0), (4, 1, 0, 0)),
+                           client)
+        poll_until_received(trk, 1, now_s=10.1)  # before the next period: nothing sent
+        assert trk.server_info == NatNetServerInfo("Motive", (3, 1, 2, 0), (4, 1, 0, 0))
+        trk.poll(10.5)  # next period: Motive has answered, so a keep-alive
+        keepalive = fake_motive.recvfrom(4096)[0]
+        assert keepalive == build_natnet_keepalive()
+        assert struct.unpack_from("<HH", keepalive) == (NAT_KEEPALIVE, 0)
+        fake_motive.sendto(build_natnet_frame(77, [WALKER], timestamp_s=1.0), client)
+        assert [s.seq for s in poll_until_received(trk, 2, now_s=10.6)] == [77]
+        stats = trk.stats
+        assert stats["server_info"] == 1 and stats["send_error"] == 0
+
+
+def test_server_info_parser_rejects_short_packets() -> None:
+    with pytest.raises(NatNetParseError, match="truncated"):
+        parse_natnet_server_info(struct.pack("<HH", NAT_SERVERINFO, 4) + b"ABCD")
+    with pytest.raises(NatNetParseError, match="not_frame"):
+        parse_natnet_server_info(build_natnet_frame(1) + bytes(300))
+
+
+def test_close_is_idempotent() -> None:
+    trk = NatNetTracker(NatNetConfig(host=LOOPBACK, port=0))
+    trk.close()
+    trk.close()
+    assert trk.closed and trk.poll(0.0) is None
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"host": ""}, "host"),
+        ({"port": 65536}, "port"),
+        ({"rigid_body_id": "1"}, "rigid_body_id"),
+        ({"rigid_body_id": 2**31}, "rigid_body_id"),
+        ({"version": (2, 9)}, "version"),
+        ({"version": (4,)}, "version"),
+        ({"version": "4.1"}, "version"),
+        ({"multicast_group": "192.168.1.1"}, "multicast_group"),
+        ({"multicast_group": "not an address"}, "multicast_group"),
+        ({"platform_x": "x+"}, "platform_x"),
+        ({"platform_y": "+w"}, "platform_y"),
+        ({"platform_x": "+x", "platform_y": "-x"}, "platform_x and platform_y"),
+        ({"forward_axis": "+y"}, "forward_axis"),
+        ({"heading_offset_rad": math.inf}, "heading_offset_rad"),
+        ({"position_scale": 0.0}, "position_scale"),
+        ({"origin_x_m": math.nan}, "origin_x_m"),
+        ({"server_host": ""}, "server_host"),
+        ({"command_port": 0}, "command_port"),
+        ({"keepalive_s": 0}, "keepalive_s"),
+        ({"max_datagrams_per_poll": 0}, "max_datagrams_per_poll"),
+        ({"seq_resync_s": -1.0}, "seq_resync_s"),
+        ({"recv_buffer_bytes": 1}, "recv_buffer_bytes"),
+    ],
+)
+def test_config_rejects_invalid_values(changes: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=f"NatNetConfig.{field}"):
+        NatNetConfig(**changes)
+
+
+def test_config_defaults_and_multicast_group_accepted() -> None:
+    config = NatNetConfig(multicast_group="239.255.42.99")
+    assert (config.port, config.version, config.platform_x, config.platform_y) == (
+        1511, (4, 1), "+x", "-z",
+    )
+    with pytest.raises(AttributeError):
+        config.port = 1  # type: ignore[misc]
