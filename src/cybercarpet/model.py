@@ -149,3 +149,29 @@ def apparent_acceleration_cs(x, y, cth, sth, cw, sw, omega, a, eta, u_fwd, u_lat
     out[3] = w2 * (-sw * x + cw * y)
     out[4] = -2.0 * omega * u_lat
     out[5] = 2.0 * omega * u_fwd
+
+
+@kernel
+def advance_virtual_frame(ox, oy, phi, theta, v, omega, dt):
+    """Advance the virtual-world frame over ``dt`` with the platform velocities held.
+
+    Its origin moves as a carpet point (eq. (1) with no walker motion) and it turns at
+    ``phi' = -omega``; one RK4 step of that linear system (with ``theta`` advancing at
+    ``omega``).  Returns ``(ox, oy, phi)``.  The live loop uses this with the drives'
+    velocities; the walker's virtual pose is then :func:`virtual_pose`'s
+    ``Rot(-phi) (p - o)`` and ``theta_w - phi``.
+    """
+
+    def f(px, py, th):
+        return -v * math.cos(th) + py * omega, -v * math.sin(th) - px * omega
+
+    h = dt
+    k1x, k1y = f(ox, oy, theta)
+    k2x, k2y = f(ox + 0.5 * h * k1x, oy + 0.5 * h * k1y, theta + 0.5 * h * omega)
+    k3x, k3y = f(ox + 0.5 * h * k2x, oy + 0.5 * h * k2y, theta + 0.5 * h * omega)
+    k4x, k4y = f(ox + h * k3x, oy + h * k3y, theta + h * omega)
+    return (
+        ox + h / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x),
+        oy + h / 6.0 * (k1y + 2 * k2y + 2 * k3y + k4y),
+        phi - omega * dt,
+    )

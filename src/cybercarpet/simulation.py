@@ -485,3 +485,57 @@ def simulate_batch(
         final_state=S,
         n_steps=steps,
     )
+
+
+@loop_kernel
+def _plant_advance(s, seg, t0, t1, a, eta, substeps, hint):
+    intent = np.empty(5)
+    k1 = np.empty(_m.N_STATE)
+    k2 = np.empty(_m.N_STATE)
+    k3 = np.empty(_m.N_STATE)
+    k4 = np.empty(_m.N_STATE)
+    tmp = np.empty(_m.N_STATE)
+    trig = np.empty(6)
+    _set_trig(s, trig)
+    h = (t1 - t0) / substeps
+    for j in range(substeps):
+        hint = _integrate(
+            seg, t0 + j * h, t0 + (j + 1) * h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint
+        )
+    return hint
+
+
+class Plant:
+    """The walker/platform physics on its own, for a live loop against a simulated platform:
+    the same integrator as :func:`simulate`, advanced one interval at a time.
+
+    ``advance(t0, t1, a, eta)`` integrates with the accelerations held (use
+    ``set_velocity`` first for an ideal velocity servo).  ``state`` is the 9-vector of
+    :mod:`cybercarpet.model`; ``walker_pose()`` is what a tracker would see.
+    """
+
+    def __init__(self, walker: Walker, start: Start | None = None, substeps: int = 1) -> None:
+        self.walker = walker
+        self.state = (start or Start()).state()
+        self.substeps = _check_substeps(substeps)
+        self._hint = 0
+
+    def set_velocity(self, v_m_s: float, omega_rad_s: float) -> None:
+        self.state[_m.V] = v_m_s
+        self.state[_m.OMEGA] = omega_rad_s
+
+    def advance(self, t0_s: float, t1_s: float, a: float = 0.0, eta: float = 0.0) -> None:
+        if not t1_s > t0_s:
+            raise ValueError(f"Plant.advance needs t1 > t0, got {t0_s} .. {t1_s}")
+        self._hint = _plant_advance(
+            self.state, self.walker.table, float(t0_s), float(t1_s), float(a), float(eta),
+            self.substeps, self._hint,
+        )  # fmt: skip
+
+    def walker_pose(self) -> tuple[float, float, float]:
+        """Absolute walker position and heading ``(x, y, theta_w)``."""
+        s = self.state
+        return float(s[_m.X]), float(s[_m.Y]), float(s[_m.THETA_W])
+
+    def virtual_pose(self) -> tuple[float, float, float]:
+        return _m.virtual_pose(self.state)
