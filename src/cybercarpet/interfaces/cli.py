@@ -72,7 +72,7 @@ JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("duration_s", "simulated time [s]"),
     ("max_radius", "largest walker distance from the platform centre [m]"),
     ("final_radius", "distance from the centre at the end [m]"),
-    ("final_theta", "final walker angle theta on the platform [rad, unwrapped]"),
+    ("final_theta", "final turntable angle theta [rad, unwrapped]"),
     ("final_theta_w", "final absolute walker heading theta_w [rad, unwrapped]"),
     ("final_v_ff", "final feedforward v_f [m/s]"),
     ("final_omega_ff", "final feedforward omega_f [rad/s]"),
@@ -81,7 +81,8 @@ JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("peak_a", "max |a| [m/s^2]; null at velocity level"),
     ("peak_eta", "max |eta| [rad/s^2]; null at velocity level"),
     ("peak_apparent_accel", "max apparent acceleration felt by the walker [m/s^2] "
-                            "(paper 2, Sect. V)"),
+                            "(paper 2, Sect. V; at velocity level its inertial part uses "
+                            "the command steps divided by the sample period)"),
     ("left_platform", "true if max_radius > --boundary"),
 )  # fmt: skip
 
