@@ -68,13 +68,18 @@ def test_dead_zone_hysteresis_switches_at_r_off_and_r_on():
             assert (cmd.u0, cmd.u1) == (cmd.v_ff, cmd.omega_ff)
 
 
-def test_step_is_functional():
+def test_step_is_functional_and_state_is_named():
+    from cybercarpet.control import step as k
+
     ctl = Controller()
     s0 = ctl.initial_state()
-    before = s0.array.copy()
+    assert len(s0) == k.N_CSTATE and s0._fields[k.C_VHX] == "vw_hat_x_m_s"
+    assert s0._fields[k.C_DZON] == "deadzone_on" and s0._fields[k.C_IY] == "int_y_m_s"
     _, s1 = ctl.step(s0, Measurement(0.0, 0.3, 0.4, 0.1))
-    np.testing.assert_array_equal(s0.array, before)
-    assert s1.array is not s0.array
+    _, s2 = ctl.step(s1, Measurement(1e-3, 0.31, 0.4, 0.1))
+    assert s0 == ctl.initial_state() and s1.prev_x_m == 0.3 and s2.prev_x_m == 0.31
+    # platform still, walker moved 1 cm in 1 ms: V_hat = (1 - exp(-k_w T)) * 10 m/s
+    assert s2.vw_hat_x_m_s == pytest.approx((1 - math.exp(-10 * 1e-3)) * 0.01 / 1e-3, rel=1e-12)
 
 
 def test_decoupling_step_raises_on_the_singular_set():

@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from cybercarpet import model as m
-from cybercarpet.control import CascadedLaw, Controller, DeadZone, NoControl, SignLaw, SmoothLaw
+from cybercarpet.control import CascadedLaw, Controller, DeadZone, NoControl, SignLaw
 from cybercarpet.scenarios import SCENARIOS, get_scenario
 from cybercarpet.simulation import Start, simulate
 

@@ -85,7 +85,11 @@ def test_decoupling_law_singularity_is_a_clear_error():
 
 def test_batch_equals_single_runs():
     walkers = [get_scenario("square"), get_scenario("circle")]
-    ctls = [Controller(), Controller(feedback=SignLaw(k=2.0)), Controller(acceleration=CascadedLaw())]
+    ctls = [
+        Controller(),
+        Controller(feedback=SignLaw(k=2.0)),
+        Controller(acceleration=CascadedLaw()),
+    ]
     starts = [Start(), Start(x_m=0.3, y_m=-0.2, theta_rad=1.0), Start(x_m=-1.0, y_m=0.1)]
     cfg = [(walkers[i % 2], ctls[i], starts[i]) for i in range(3)]
     batch = simulate_batch([c[0] for c in cfg], [c[1] for c in cfg], [c[2] for c in cfg], 4.0)

@@ -386,7 +386,7 @@ def simulate(
     if not (math.isfinite(boundary_m) and boundary_m > 0):
         raise ValueError(f"boundary must be a finite radius > 0 m, got {boundary_m!r}")
     s = start.state()
-    c = controller.initial_state().array.copy()
+    c = controller.initial_state().array
     rec = np.zeros((n + 1, N_CHANNELS))
     metrics = np.zeros(N_METRICS)
     k_fail = _closed_loop(controller.params, c, s, walker.table, n, sub, rec, metrics)

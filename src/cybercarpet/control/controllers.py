@@ -224,22 +224,31 @@ class Command(NamedTuple):
 
 
 class ControllerState(NamedTuple):
-    """The controller's explicit state (observer, dead-zone switch, integrators, previous
-    measurement); ``array`` has the layout ``cybercarpet.control.step.C_*``.  Treat it as
-    immutable: :meth:`Controller.step` returns a new one."""
+    """The controller's explicit state, immutable: :meth:`Controller.step` returns a new one.
 
-    array: np.ndarray
+    The field order is the layout ``cybercarpet.control.step.C_*`` of the compiled step.
+    """
+
+    initialised: float = 0.0  # 1.0 once the first measurement has been seen
+    prev_x_m: float = 0.0  # previous measurement (for the observer)
+    prev_y_m: float = 0.0
+    prev_theta_rad: float = 0.0
+    prev_v_m_s: float = 0.0
+    prev_omega_rad_s: float = 0.0
+    vw_hat_x_m_s: float = 0.0  # walker-velocity estimate of eqs. (14)-(15)
+    vw_hat_y_m_s: float = 0.0
+    deadzone_on: float = 0.0  # dead-zone switch, Sect. 3.2.1 (1.0: feedback acting)
+    int_x_m_s: float = 0.0  # integrals of x and y (decoupling law with integral action)
+    int_y_m_s: float = 0.0
 
     @property
     def vw_hat(self) -> tuple[float, float]:
-        return float(self.array[_k.C_VHX]), float(self.array[_k.C_VHY])
+        return self.vw_hat_x_m_s, self.vw_hat_y_m_s
 
     @property
-    def deadzone_on(self) -> bool:
-        return bool(self.array[_k.C_DZON])
-
-    def as_dict(self) -> dict[str, float]:
-        return dict(zip(_k.CSTATE_NAMES, self.array.tolist(), strict=True))
+    def array(self) -> np.ndarray:
+        """A fresh float array in the kernel layout."""
+        return np.array(self, dtype=np.float64)
 
 
 # --- the composed controller -----------------------------------------------------------------
@@ -327,18 +336,19 @@ class Controller:
     def initial_state(self) -> ControllerState:
         """A fresh state: the observer starts at rest (``V_hat = 0``, i.e. ``xi(0) = p(0)``)
         on the first measurement, the dead-zone switch off, the integrators at zero."""
-        return ControllerState(np.zeros(_k.N_CSTATE))
+        return ControllerState()
 
     def step(self, state: ControllerState, meas: Measurement) -> tuple[Command, ControllerState]:
         """One sample: returns the command and the new state (``state`` is not modified).
 
         Raises :class:`SingularityError` for the decoupling law on its singular set.
         """
-        c = state.array.copy()
-        out = np.empty(_k.N_OUT)
-        if _k.step_tuple(self.params, c, tuple.__new__(tuple, meas), out) != _k.STATUS_OK:
+        status, c, out = _k.step_tuples(
+            self.params, tuple.__new__(tuple, state), tuple.__new__(tuple, meas)
+        )
+        if status != _k.STATUS_OK:
             raise SingularityError(singular_message(meas.t_s, meas.x_m, meas.y_m, meas.theta_rad))
-        return Command._make(out.tolist()), ControllerState(c)
+        return Command._make(out), ControllerState._make(c)
 
     def step_into(self, c: np.ndarray, m: np.ndarray, out: np.ndarray) -> int:
         """Allocation-free step on raw arrays (layouts in :mod:`cybercarpet.control.step`);

@@ -16,7 +16,6 @@ import math
 
 from cybercarpet._jit import kernel
 
-
 R_MIN_M = 1e-9  # below this radius the rate of the saturated omega_f is taken as zero
 
 

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from cybercarpet._jit import kernel
+from cybercarpet._jit import kernel, loop_kernel
 from cybercarpet.control.laws import (
     backstepping_law,
     cascaded_law,
@@ -44,13 +44,9 @@ ACC_CASCADED, ACC_BACKSTEPPING = 0, 1
 ) = range(16)  # fmt: skip
 N_PARAMS = 16
 
-# controller state layout
+# controller state layout (the fields of controllers.ControllerState, in this order)
 C_INIT, C_PX, C_PY, C_PTH, C_PV, C_PW, C_VHX, C_VHY, C_DZON, C_IX, C_IY = range(11)
 N_CSTATE = 11
-CSTATE_NAMES = (
-    "initialised", "prev_x", "prev_y", "prev_theta", "prev_v", "prev_omega",
-    "vw_hat_x", "vw_hat_y", "deadzone_on", "int_x", "int_y",
-)  # fmt: skip
 
 # measurement layout
 M_T, M_X, M_Y, M_TH, M_V, M_W = range(6)
@@ -199,10 +195,21 @@ def controller_step(p, c, m, out):
 
 
 @kernel
-def step_tuple(p, c, m, out):
-    """:func:`controller_step` with the measurement given as a plain tuple of six floats
-    (the live loop's call: one dispatch, no array to build)."""
+def _as_tuple11(a):
+    return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10])
+
+
+@loop_kernel
+def step_tuples(p, c, m):
+    """:func:`controller_step` on plain tuples: state ``c`` (11 floats) and measurement
+    ``m`` (6 floats) in, ``(status, new_state, outputs)`` out as tuples of floats.  This is
+    the live loop's call: one dispatch and no array crosses the Python boundary."""
+    cc = np.empty(N_CSTATE)
+    for i in range(N_CSTATE):
+        cc[i] = c[i]
     mm = np.empty(N_MEAS)
     for i in range(N_MEAS):
         mm[i] = m[i]
-    return controller_step(p, c, mm, out)
+    out = np.empty(N_OUT)
+    status = controller_step(p, cc, mm, out)
+    return status, _as_tuple11(cc), _as_tuple11(out)
