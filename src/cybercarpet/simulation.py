@@ -98,7 +98,20 @@ def _rk4(seg, i_seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp):
     _stage(seg, i_seg, t + h, tmp, s, trig, a, eta, intent, k4)
     for i in range(n):
         s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    _set_trig(s, trig)
+    # rotate the cosines and sines by the step's increments (exact series, see rotate_cs)
+    trig[0], trig[1] = _m.rotate_cs(
+        trig[0],
+        trig[1],
+        h / 6.0 * (k1[_m.THETA] + 2.0 * k2[_m.THETA] + 2.0 * k3[_m.THETA] + k4[_m.THETA]),
+    )
+    trig[2], trig[3] = _m.rotate_cs(
+        trig[2],
+        trig[3],
+        h / 6.0 * (k1[_m.THETA_W] + 2.0 * k2[_m.THETA_W] + 2.0 * k3[_m.THETA_W] + k4[_m.THETA_W]),
+    )
+    trig[4], trig[5] = _m.rotate_cs(
+        trig[4], trig[5], h / 6.0 * (k1[_m.PHI] + 2.0 * k2[_m.PHI] + 2.0 * k3[_m.PHI] + k4[_m.PHI])
+    )
 
 
 @kernel
