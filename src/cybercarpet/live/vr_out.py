@@ -24,7 +24,8 @@ import math
 import socket
 import struct
 from dataclasses import dataclass
-from types import TracebackType
+
+from cybercarpet.live.udp import UdpSocketOwner
 
 __all__ = [
     "JSON_FIELDS",
@@ -277,7 +278,7 @@ def _resolve(field: str, host: str) -> str:
 _WOULD_BLOCK = {errno.EAGAIN, errno.EWOULDBLOCK, getattr(errno, "ENOBUFS", -1), 10035}
 
 
-class VrPublisher:
+class VrPublisher(UdpSocketOwner):
     """Publishes one :class:`VrFrame` per control cycle over JSON/UDP and/or OSC/UDP.
 
     ``stats`` keys: ``published`` (calls of ``publish``), ``json_sent``, ``osc_sent``
@@ -330,11 +331,6 @@ class VrPublisher:
     def osc_destination(self) -> tuple[str, int] | None:
         """Resolved ``(ip, port)`` of the OSC stream, or None if disabled."""
         return self._osc_dest
-
-    @property
-    def closed(self) -> bool:
-        """True once :meth:`close` has been called (or if both transports are disabled)."""
-        return self._sock is None
 
     def publish(
         self,
@@ -419,20 +415,4 @@ class VrPublisher:
         else:
             self._stats[f"{kind}_sent"] += 1
 
-    def close(self) -> None:
-        """Close the socket. Idempotent; ``publish`` after ``close`` only counts."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> VrPublisher:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 

@@ -27,7 +27,6 @@ import socket
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from types import TracebackType
 
 from cybercarpet.live.tracker import (
     SequenceGate,
@@ -39,6 +38,7 @@ from cybercarpet.live.tracker import (
     validate_port,
 )
 from cybercarpet.live.types import TrackerSample
+from cybercarpet.live.udp import UdpSocketOwner
 
 __all__ = [
     "NAT_CONNECT",
@@ -801,7 +801,7 @@ def platform_pose_to_rigid_body(
 _MAX_UDP_PAYLOAD = 65535
 
 
-class NatNetTracker:
+class NatNetTracker(UdpSocketOwner):
     """Non-blocking NatNet frame-of-data source for one rigid body.
 
     ``stats`` keys: ``received``, ``accepted``, ``stale_seq`` (frame number not newer),
@@ -866,11 +866,6 @@ class NatNetTracker:
         """Counters by outcome (a copy)."""
         return dict(self._stats)
 
-    @property
-    def closed(self) -> bool:
-        """True once :meth:`close` has been called."""
-        return self._sock is None
-
     def poll(self, now_s: float) -> TrackerSample | None:
         """Drain the socket; return the newest valid sample of the configured rigid body.
 
@@ -927,25 +922,9 @@ class NatNetTracker:
             )
         return best
 
-    def close(self) -> None:
-        """Close the socket. Idempotent."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> NatNetTracker:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
-class NatNetSender:
+class NatNetSender(UdpSocketOwner):
     """Sends NatNet frames of data over UDP, like Motive's data stream (emulators and tests)."""
 
     def __init__(self, host: str, port: int, version: tuple[int, int] = (4, 1)) -> None:
@@ -986,19 +965,3 @@ class NatNetSender:
             raise ValueError("NatNetSender is closed")
         self._sock.sendto(data, self._dest)
 
-    def close(self) -> None:
-        """Close the socket. Idempotent."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> NatNetSender:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

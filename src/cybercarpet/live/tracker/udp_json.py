@@ -17,7 +17,6 @@ import json
 import math
 import socket
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any
 
 from cybercarpet.live.tracker import (
@@ -29,6 +28,7 @@ from cybercarpet.live.tracker import (
     validate_port,
 )
 from cybercarpet.live.types import TrackerSample
+from cybercarpet.live.udp import UdpSocketOwner
 
 __all__ = [
     "REASONS",
@@ -166,7 +166,7 @@ def _check_optional_positive(field: str, value: object) -> None:
         raise ValueError(f"{field} must be None or a finite number of seconds > 0, got {value!r}")
 
 
-class UdpJsonTracker:
+class UdpJsonTracker(UdpSocketOwner):
     """Non-blocking UDP JSON tracker source (see module docstring for the wire format).
 
     ``stats`` keys: ``received`` (datagrams read), ``accepted`` (valid and newer than the last
@@ -197,11 +197,6 @@ class UdpJsonTracker:
     def stats(self) -> dict[str, int]:
         """Counters by outcome (a copy)."""
         return dict(self._stats)
-
-    @property
-    def closed(self) -> bool:
-        """True once :meth:`close` has been called."""
-        return self._sock is None
 
     def poll(self, now_s: float) -> TrackerSample | None:
         """Drain the socket; return the newest valid sample that arrived since the last poll.
@@ -238,25 +233,9 @@ class UdpJsonTracker:
             best = sample  # the gate only lets through increasing seqs (or a resync restart)
         return best
 
-    def close(self) -> None:
-        """Close the socket. Idempotent."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> UdpJsonTracker:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
 
-class UdpJsonTrackerSender:
+class UdpJsonTrackerSender(UdpSocketOwner):
     """Sends tracker samples in the UDP JSON wire format (for emulators, bridges and tests).
 
     Sending is blocking-free in practice (UDP); errors raise OSError -- this helper is not part
@@ -310,19 +289,3 @@ class UdpJsonTrackerSender:
             raise ValueError("UdpJsonTrackerSender is closed")
         self._sock.sendto(data, self._dest)
 
-    def close(self) -> None:
-        """Close the socket. Idempotent."""
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-
-    def __enter__(self) -> UdpJsonTrackerSender:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
