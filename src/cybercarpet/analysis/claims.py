@@ -122,6 +122,19 @@ def _edge(res: SimulationResult, i: int) -> slice:
     return slice(i * n, (i + 1) * n)
 
 
+KEPT_NEAR_CENTRE = (
+    "on the square, max R per edge decreases; after the first edge R < 0.5 m; never leaves "
+    "the 2.5 m boundary"
+)
+
+
+def _kept_near_centre(res: SimulationResult) -> tuple[str, bool]:
+    """Measured text and verdict for :data:`KEPT_NEAR_CENTRE`."""
+    m = [float(res.radius[_edge(res, i)].max()) for i in range(4)]
+    holds = all(a > b for a, b in zip(m, m[1:], strict=False)) and max(m[1:]) < 0.5
+    return "max R per edge: " + ", ".join(f"{x:.3f}" for x in m) + " m", holds and max(m) < 2.5
+
+
 def _rms(a: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(a))))
 
@@ -212,13 +225,8 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
         "platform still) to 1e-9 m; corners at (0,1), (0,4), (-3,4), (-3,1)",
         f"max deviation {vp_err:.1e} m; corners reached "
         f"{_corners(sv)}", vp_err < 1e-9)
-    edge_max = [float(sv.radius[_edge(sv, i)].max()) for i in range(4)]
     add("1", "Fig. 8", "The walker is rapidly brought close to the platform centre and then "
-        "kept there.", "max R per edge decreases; after the first edge R < 0.5 m; never "
-        "leaves the 2.5 m boundary",
-        "max R per edge: " + ", ".join(f"{m:.3f}" for m in edge_max) + " m",
-        all(a > b for a, b in zip(edge_max, edge_max[1:], strict=False))
-        and max(edge_max[1:]) < 0.5 and max(edge_max) < 2.5)
+        "kept there.", KEPT_NEAR_CENTRE, *_kept_near_centre(sv))
     after = slice(round(4.0 * sv.rate_hz), None)
     vmax_after = float(np.abs(sv["v_ref"][after]).max())
     add("1", "Fig. 9", "The linear control input is smooth and, after an initial transient, "
@@ -299,13 +307,8 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
     add("2", "Sect. VI", "Without motion control the walker would exit the 2.5 m boundary.",
         "max R > 2.5 m with the platform still", f"max R = {sn.radius.max():.3f} m",
         sn.radius.max() > 2.5)
-    edge_acc = [float(sa.radius[_edge(sa, i)].max()) for i in range(4)]
     add("2", "Fig. 5", "Under the cascaded law (20) the walker is rapidly brought close to the "
-        "platform centre and kept there.", "max R per edge decreases; after the first edge "
-        "R < 0.5 m; never leaves the boundary",
-        "max R per edge: " + ", ".join(f"{m:.3f}" for m in edge_acc) + " m",
-        all(a > b for a, b in zip(edge_acc, edge_acc[1:], strict=False))
-        and max(edge_acc[1:]) < 0.5 and max(edge_acc) < 2.5)
+        "platform centre and kept there.", KEPT_NEAR_CENTRE, *_kept_near_centre(sa))
     rv = _rms(sa["v"] - sv["v"])
     rw = _rms(sa["omega"] - sv["omega"])
     add("2", "Fig. 7", "The second-order controller achieves the same performance as the "
@@ -323,11 +326,7 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
     sb = runs.get("square_bs")
     add("2", "Sect. IV-A, eq. (16)", "The backstepping law also keeps the walker near the "
         "centre (the cascaded law is simpler and was the one implemented).",
-        "max R per edge after the first < 0.5 m; never leaves the boundary",
-        f"max R = {sb.radius.max():.3f} m; after edge 1 "
-        f"{max(float(sb.radius[_edge(sb, i)].max()) for i in range(1, 4)):.3f} m",
-        sb.radius.max() < 2.5
-        and max(float(sb.radius[_edge(sb, i)].max()) for i in (1, 2, 3)) < 0.5)
+        KEPT_NEAR_CENTRE, *_kept_near_centre(sb))
     app_err = _apparent_identity_error(runs.get("square_acc_fine"))
     add("2", "Sect. V, Fig. 8", "The apparent acceleration felt by the walker is the sum of "
         "inertial, centrifugal and Coriolis components; at constant intended velocity it is "
