@@ -7,7 +7,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
 * ``simulate SCENARIO`` -- one closed-loop simulation, printed as a summary or ``--json``,
   optionally written to ``--out DIR`` (time series CSV, metrics JSON, plots);
 * ``reproduce --out DIR`` -- regenerate every figure of both papers and a report;
-* ``list`` -- the scenarios and the control laws with their equation numbers.
+* ``list`` -- the scenarios and the control laws with their equation numbers;
+* ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
 Exit status: 0 on success; 2 for bad input (bad option values, unknown scenario, malformed
 path file, unwritable output directory), with one line ``cybercarpet CMD: error: ...`` on
@@ -679,10 +680,14 @@ def cmd_list(args: argparse.Namespace, ui: UI) -> int:
 
 #: Subcommand registration functions, in ``--help`` order.  ``run`` and ``replay`` are to be
 #: added here, each as one ``add_NAME(subparsers, common)`` function.
+from cybercarpet.interfaces.live_cli import add_replay, add_run  # noqa: E402
+
 SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_simulate,
     add_reproduce,
     add_list,
+    add_run,
+    add_replay,
 ]
 
 
@@ -692,9 +697,10 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-q", "--quiet", action="store_true", help="no progress output on stderr")
     parser = _Parser(
         prog=PROG,
-        description="Simulate and reproduce the motion control of the CyberCarpet "
+        description="Simulate, reproduce and run the motion control of the CyberCarpet "
         "omnidirectional platform\n(De Luca, Mattone, Robuffo Giordano: paper 1, velocity "
-        "control; paper 2, acceleration\nlevel).",
+        "control; paper 2, acceleration\nlevel): simulations, the papers' figures, and the "
+        "live loop of their Fig. 1.",
         epilog="Run 'cybercarpet COMMAND --help' for the options of each command.",
         formatter_class=_Formatter,
     )

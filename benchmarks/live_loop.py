@@ -1,0 +1,224 @@
+"""Timing benchmark of the live loop (not a test).
+
+Usage (from the repository root)::
+
+    python -m benchmarks.live_loop                 # 60 s at 500 Hz and 60 s at 1 kHz
+    python -m benchmarks.live_loop --seconds 10    # shorter
+    python -m benchmarks.live_loop --json out.json
+
+Each rate runs the real loop against the end-to-end rig of ``tests/live/test_end_to_end.py``:
+the UDP JSON tracker emulator on its own thread (walker physics driven by the drives' actual
+velocities, 200 Hz samples), two ``SimulatedCia402Drive``s on a python-can virtual bus driven
+through ``Cia402Platform``, the default configuration's controller and supervisor, VR output
+(UDP) and the MCAP log (background thread) -- everything the cycle does in production.
+
+Figures per rate:
+
+* controller step: ``Controller.step`` inside the loop (p50, p99), and the same step in a
+  tight loop with nothing else running (the baseline: the ratio shows what contention adds);
+* cycle jitter: actual cycle start minus its deadline (p50, p99, max), against an empty
+  cycle scheduled the same way in the same run (the bare cost of ``time.sleep`` scheduling
+  on this machine: the ratio shows what the loop's own load adds);
+* cycle time (p50, p99), overruns (cycle ended after the next deadline), skipped cycles;
+* latency, tracker packet -> CAN frame: from the emulator's ``time.monotonic()`` just before
+  ``sendto`` of a sample to the return of ``Cia402Platform.send`` (RPDOs + SYNC handed to the
+  virtual bus, which delivers them synchronously) in the first cycle whose command was
+  computed from that sample.  Loopback delivery is tens of microseconds, so this is, in
+  effect, from the packet's arrival; it includes the wait for the next cycle's poll and the
+  one cycle during which the supervisor judges a sample before the controller uses it.
+
+Shared machines are noisy: compare the ratios, and the load average printed with them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if len(a) else math.nan
+
+
+def baseline_jitter(rate_hz: float, seconds: float) -> dict[str, float]:
+    """Empty cycles on the loop's scheduler: lateness of each start (s)."""
+    from cybercarpet.live.loop import FixedRateScheduler, MonotonicClock
+
+    clock = MonotonicClock()
+    s = FixedRateScheduler(1.0 / rate_hz, clock)
+    s.begin()
+    late = []
+    end = time.monotonic() + seconds
+    while True:
+        _k, d, start = s.wait()
+        late.append(start - d)
+        s.end(clock.now())
+        if start >= end:
+            break
+    a = np.array(late)
+    return {"p50": _pct(a, 50), "p99": _pct(a, 99), "max": float(a.max()),
+            "overruns": s.overruns, "skipped": s.skipped, "cycles": len(a)}
+
+
+def bare_step_time(rate_hz: float, n: int = 20_000) -> dict[str, float]:
+    """``Controller.step`` in a tight loop, nothing else running."""
+    from cybercarpet.control.controllers import Measurement
+    from cybercarpet.live.config import load_config
+    from cybercarpet.live.loop import build_controller
+
+    ctl = build_controller(load_config(None).controller, rate_hz)
+    state = ctl.initial_state()
+    times = np.empty(n)
+    for i in range(n):
+        m = Measurement(i / rate_hz, 0.3 + 1e-4 * i, 0.1, 0.01, 0.2, 0.05)
+        t = time.perf_counter()
+        _cmd, state = ctl.step(state, m)
+        times[i] = time.perf_counter() - t
+    return {"p50": _pct(times, 50), "p99": _pct(times, 99)}
+
+
+def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
+    """The loop on the end-to-end rig for ``seconds`` at ``rate_hz``."""
+    from cybercarpet.live.config import load_config
+    from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
+    from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
+    from cybercarpet.live.log import LogWriter
+    from cybercarpet.live.loop import LiveLoop, build_controller, log_metadata
+    from cybercarpet.live.safety import SafetySupervisor
+    from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
+    from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
+    from cybercarpet.live.types import Limits
+    from cybercarpet.live.vr_out import VrOutConfig, VrPublisher
+    from cybercarpet.scenarios import get_scenario
+
+    cfg = load_config(None)
+    cfg = dataclasses.replace(cfg, limits=Limits(2.0, 1.5, 2.5, 2.5))  # as the e2e rig
+    lim = cfg.limits
+    can_cfg = Cia402Config(
+        interface="virtual", channel=channel, belt_node_id=1, turntable_node_id=2,
+        belt_counts_per_rev=4096, belt_gear_ratio=8.0, belt_metres_per_rev=0.5,
+        turntable_counts_per_rev=10000, turntable_gear_ratio=50.0, sdo_timeout_s=0.2,
+        response_timeout_s=0.05, state_timeout_s=0.5, drive_watchdog_s=0.1,
+        belt_quick_stop_decel_m_s2=lim.a_max_m_s2,
+        turntable_quick_stop_decel_rad_s2=lim.eta_max_rad_s2)
+    controller = build_controller(cfg.controller, rate_hz)
+    safety = dataclasses.replace(cfg.safety_config(), dt_s=1.0 / rate_hz)
+    walker = get_scenario("square")
+    with tempfile.TemporaryDirectory() as tmp, \
+            SimulatedCia402Drive(channel, 1, time_constant_s=0.01) as belt, \
+            SimulatedCia402Drive(channel, 2, time_constant_s=0.01) as turntable:
+        tracker = UdpJsonTracker(UdpJsonTrackerConfig(host="127.0.0.1", port=0))
+        emulator = TrackerEmulator(walker, drive_source(belt, turntable, can_cfg),
+                                   tracker.address[1], start=DEFAULT_SIM_START, rate_hz=200.0)
+        log = LogWriter(Path(tmp) / "bench.mcap", metadata=log_metadata(
+            cfg.controller, controller, cfg.platform.radius_m, walker.name, "benchmark"))
+        vr = VrPublisher(VrOutConfig(json_port=9))  # discard port: nothing listens
+        loop = LiveLoop(controller, SafetySupervisor(safety), tracker,
+                        Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name)
+        loop.warm_up()
+        emulator.start()
+        try:
+            result = loop.run(seconds)
+        finally:
+            emulator.stop()
+        log_size = (Path(tmp) / "bench.mcap").stat().st_size
+    if emulator.error is not None:
+        raise RuntimeError(f"tracker emulator failed: {emulator.error!r}")
+    late = result.lateness_s
+    return {
+        "rate_hz": rate_hz,
+        "seconds": seconds,
+        "cycles": result.cycles,
+        "overruns": result.overruns,
+        "skipped": result.skipped,
+        "final_mode": result.final_mode,
+        "faults": result.faults,
+        "step_s": {"p50": _pct(result.step_s, 50), "p99": _pct(result.step_s, 99)},
+        "jitter_s": {"p50": _pct(late, 50), "p99": _pct(late, 99), "max": float(late.max())},
+        "cycle_s": {"p50": _pct(result.cycle_s, 50), "p99": _pct(result.cycle_s, 99)},
+        "latency_s": {"p50": _pct(result.latency_s, 50), "p99": _pct(result.latency_s, 99),
+                      "n": len(result.latency_s)},
+        "log_bytes": log_size,
+        "log_backlog_max": loop.log_backlog_max,
+    }
+
+
+def _us(x: float) -> str:
+    return f"{x * 1e6:8.0f}"
+
+
+def report(results: list[dict[str, Any]]) -> str:
+    lines = [f"live loop benchmark, {platform.node()}, python {platform.python_version()}, "
+             f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end", ""]
+    for r in results:
+        b = r["baseline_jitter_s"]
+        s = r["bare_step_s"]
+        j = r["jitter_s"]
+        lines += [
+            f"{r['rate_hz']:g} Hz, {r['seconds']:g} s: {r['cycles']} cycles, "
+            f"{r['overruns']} overruns ({100 * r['overruns'] / max(1, r['cycles']):.1f} %), "
+            f"{r['skipped']} skipped; ended {r['final_mode']}"
+            + (f"; faults: {r['faults']}" if r["faults"] else ""),
+            "                               p50 [us]  p99 [us]  max [us]",
+            f"  controller step in loop     {_us(r['step_s']['p50'])}  {_us(r['step_s']['p99'])}",
+            f"  controller step, bare       {_us(s['p50'])}  {_us(s['p99'])}"
+            f"      ratio p50 {r['step_s']['p50'] / s['p50']:.2f}",
+            f"  cycle jitter (start-dline)  {_us(j['p50'])}  {_us(j['p99'])}  {_us(j['max'])}",
+            f"  empty-cycle jitter baseline {_us(b['p50'])}  {_us(b['p99'])}  {_us(b['max'])}"
+            f"      ratio p50 {j['p50'] / b['p50']:.2f}, p99 {j['p99'] / b['p99']:.2f}"
+            f"  (baseline: {b['overruns']} overruns in {b['cycles']} empty cycles)",
+            f"  cycle time                  {_us(r['cycle_s']['p50'])}  {_us(r['cycle_s']['p99'])}"
+            f"      period {1e6 / r['rate_hz']:.0f} us",
+            f"  latency packet -> CAN frame {_us(r['latency_s']['p50'])}  "
+            f"{_us(r['latency_s']['p99'])}            ({r['latency_s']['n']} samples; "
+            f"period {1e6 / r['rate_hz']:.0f} us)",
+            f"  log: {r['log_bytes'] / 1e6:.1f} MB, writer backlog max {r['log_backlog_max']} "
+            f"records",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.live_loop", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seconds", type=float, default=60.0, help="run time per rate (60)")
+    p.add_argument("--rates", type=float, nargs="+", default=[500.0, 1000.0])
+    p.add_argument("--baseline-seconds", type=float, default=None,
+                   help="empty-cycle baseline per rate (default: a quarter of --seconds, at "
+                        "least 5 s)")
+    p.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = p.parse_args(argv)
+    if not (args.seconds > 0):
+        p.error("--seconds must be > 0")
+    base_s = args.baseline_seconds or max(5.0, args.seconds / 4)
+    results = []
+    for i, rate in enumerate(args.rates):
+        print(f"{rate:g} Hz: empty-cycle baseline {base_s:g} s ...", file=sys.stderr)
+        baseline = baseline_jitter(rate, base_s)
+        bare = bare_step_time(rate)
+        print(f"{rate:g} Hz: loop on the rig {args.seconds:g} s ...", file=sys.stderr)
+        r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}")
+        r["baseline_jitter_s"] = baseline
+        r["bare_step_s"] = bare
+        results.append(r)
+    text = report(results)
+    print(text)
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

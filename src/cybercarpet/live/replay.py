@@ -1,0 +1,155 @@
+"""Replay of a live-loop MCAP log: the same channels and summary metrics as the live run.
+
+The log records, every cycle, exactly what the controller saw (``/walker.x_m, y_m`` -- written
+only in the cycles in which the controller was stepped on them -- and ``/platform.theta_rad,
+v_m_s, omega_rad_s, stamp_s``) and what was sent to the drives (``/command.v_m_s,
+omega_rad_s``).  The controller's internals (feedback/feedforward parts, the observer's
+``V_hat``) are not in the log: the replay rebuilds the controller from the log's metadata
+(``controller_config``, ``rate_hz``) and runs the very same :meth:`Controller.step` on the
+logged measurements, which reproduces them bit for bit (the JSON numbers of the log are exact
+``repr`` of the doubles).  The virtual-world frame and the apparent acceleration then come from
+:class:`cybercarpet.live.loop.WorldEstimate`, as in the live loop, so a complete log replays to
+exactly the metrics computed live.
+
+A truncated log (killed writer) replays up to its last complete cycle, with a warning.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+from cybercarpet.control.controllers import Measurement, SingularityError
+from cybercarpet.live.log import read_log
+from cybercarpet.live.loop import (
+    CycleRecorder,
+    WorldEstimate,
+    as_simulation_result,
+    build_controller,
+    controller_config_from_json,
+)
+from cybercarpet.simulation import SimulationResult, summary_metrics
+
+__all__ = ["ReplayError", "ReplayResult", "replay_log"]
+
+_REQUIRED_METADATA = ("controller_config", "rate_hz", "boundary_m")
+_CYCLE_TOPICS = ("/platform", "/command", "/walker")
+
+
+class ReplayError(ValueError):
+    """A log that cannot be replayed; the message names the file and says why."""
+
+
+@dataclass
+class ReplayResult:
+    """The channels rebuilt from a log (layout of ``cybercarpet.simulation.CHANNELS``)."""
+
+    path: str
+    data: dict[str, Any]
+    level: str
+    rate_hz: float
+    boundary_m: float
+    controller: str
+    law: str
+    walker: str
+    cycles: int
+    complete: bool
+    truncated: bool
+    warnings: list[str] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def metrics(self) -> dict[str, float | bool | None]:
+        """:func:`cybercarpet.simulation.summary_metrics` of the rebuilt channels."""
+        return summary_metrics(self.data, self.level, self.boundary_m)
+
+    def to_simulation_result(self) -> SimulationResult:
+        return as_simulation_result(self.data, self.walker, self.controller, self.level,
+                                    self.rate_hz, self.boundary_m)
+
+
+def replay_log(path: str | os.PathLike[str]) -> ReplayResult:
+    """Rebuild the live run's channels from its log.
+
+    Raises:
+        ReplayError: missing, unreadable, not MCAP, not a live-loop log, or no cycle in it.
+    """
+    name = os.fspath(path)
+    try:
+        log = read_log(path)
+    except FileNotFoundError:
+        raise ReplayError(f"{name}: no such file") from None
+    except IsADirectoryError:
+        raise ReplayError(f"{name}: is a directory, not a log file") from None
+    except OSError as exc:
+        raise ReplayError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise ReplayError(f"{name}: {exc}") from None
+    warnings: list[str] = []
+    if log.truncated:
+        warnings.append(f"{name}: the log is truncated ({log.error}); replaying up to its "
+                        f"last complete cycle")
+    meta = log.metadata
+    missing = [k for k in _REQUIRED_METADATA if k not in meta]
+    if missing:
+        what = ("it ends before its metadata" if log.truncated and not meta
+                else f"its metadata lacks {', '.join(missing)}")
+        raise ReplayError(f"{name}: not a log of the cybercarpet live loop ({what})")
+    try:
+        cc = controller_config_from_json(meta["controller_config"])
+        rate_hz = float(meta["rate_hz"])
+        boundary_m = float(meta["boundary_m"])
+        controller = build_controller(cc, rate_hz)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ReplayError(f"{name}: bad controller metadata: {exc}") from None
+    lists = [log.channels.get(t, []) for t in _CYCLE_TOPICS]
+    n = min(len(x) for x in lists)
+    if n == 0:
+        raise ReplayError(f"{name}: the log holds no control cycle")
+    if max(len(x) for x in lists) != n and not log.truncated:
+        counts = ", ".join(f"{t} {len(x)}" for t, x in zip(_CYCLE_TOPICS, lists, strict=True))
+        warnings.append(f"{name}: channels hold different numbers of cycles ({counts}); "
+                        f"replaying {n}")
+    plat, cmds, walk = lists
+    nan = math.nan
+    t0 = plat[0].get("stamp_s", nan)
+    world = WorldEstimate(controller.dt_s)
+    rec = CycleRecorder()
+    cstate = controller.initial_state()
+    last_cmd = None
+    for i in range(n):
+        p, c, w = plat[i], cmds[i], walk[i]
+        t = p.get("stamp_s", nan)
+        theta = p.get("theta_rad", nan)
+        v_sent = c.get("v_m_s", nan)
+        w_sent = c.get("omega_rad_s", nan)
+        tw = w.get("theta_w_rad", nan)
+        x = w.get("x_m", nan)
+        y = w.get("y_m", nan)
+        cmd = None
+        if "x_m" in w and "y_m" in w:
+            meas = Measurement(t, x, y, theta, p.get("v_m_s", nan), p.get("omega_rad_s", nan))
+            try:
+                cmd, cstate = controller.step(cstate, meas)
+            except SingularityError:
+                warnings.append(f"{name}: cycle {i}: the controller is singular on the logged "
+                                f"measurement (it was not when logged): log and code differ")
+                cmd = None
+        if cmd is not None:
+            last_cmd = cmd
+        vhx, vhy = (last_cmd.vw_hat_x, last_cmd.vw_hat_y) if last_cmd is not None else (0.0,
+                                                                                        0.0)
+        derived = world.update(t, theta, v_sent, w_sent, x, y, tw, vhx, vhy)
+        if cmd is not None:
+            rec.add(t - t0, x, y, theta, tw, v_sent, w_sent, cmd, derived, world)
+    data = rec.data()
+    if len(data["t"]) == 0:
+        raise ReplayError(f"{name}: the controller never ran in this log (no cycle with a "
+                          f"valid measurement)")
+    return ReplayResult(
+        path=name, data=data, level=controller.level, rate_hz=rate_hz, boundary_m=boundary_m,
+        controller=controller.describe(), law=cc.law, walker=meta.get("walker", "live"),
+        cycles=n, complete=log.complete, truncated=log.truncated, warnings=warnings,
+        events=list(log.channels.get("/events", [])),
+    )

@@ -1,0 +1,445 @@
+"""Simulated adapters for the live loop: a platform, a tracker and a tracker emulator.
+
+* :class:`SimWorld` -- the walker/platform physics (:class:`cybercarpet.simulation.Plant`, the
+  simulator's own integrator) on the loop's clock, with a short history of walker poses.
+* :class:`SimulatedPlatform` -- the drives interface the loop uses from
+  :class:`~cybercarpet.live.drives.cia402.Cia402Platform` (``connect, enable, send, sync,
+  read_state, quick_stop, close``) on a :class:`SimWorld`.  **The physics is advanced inside
+  the loop's cycle**: ``read_state(now)`` integrates the plant from the previous reading to
+  ``now`` with the velocities the drives had (an ideal servo, or a first-order lag
+  ``servo_time_constant_s``, or the quick-stop ramp), so the simulation needs no thread and
+  follows the loop's clock exactly, including an injected test clock.
+* :class:`SimulatedTracker` -- the tracker interface (``poll(now_s)``) on the same
+  :class:`SimWorld`, so the walker moves with the platform; optional rate, noise and delay.
+  It is a separate source that the loop polls, like a real tracker.
+* :class:`TrackerEmulator` -- the walker physics on its own thread, driven by the velocities of
+  real (or simulated CiA 402) drives, sending UDP JSON or NatNet frames to the loop's tracker
+  port: the end-to-end tests and the benchmark use it with ``SimulatedCia402Drive``.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from cybercarpet import model as _m
+from cybercarpet.live.drives.cia402 import Cia402Config, DriveError
+from cybercarpet.live.types import DriveCommand, PlatformState, TrackerSample
+from cybercarpet.simulation import Plant, Start
+from cybercarpet.walker import Walker
+
+__all__ = [
+    "DEFAULT_SIM_START",
+    "SimWorld",
+    "SimulatedPlatform",
+    "SimulatedTracker",
+    "TrackerEmulator",
+    "drive_source",
+]
+
+#: Start pose of the embedded default simulation: the papers' start, the walker at (0, 1) m
+#: facing +y with the turntable at theta = 0 (on the singular set of the decoupling law
+#: (4)-(5), which the default smooth law does not have).
+DEFAULT_SIM_START = Start()
+
+
+class SimWorld:
+    """The plant on the loop's clock: plant time 0 is the first ``start(now_s)``."""
+
+    def __init__(self, walker: Walker, start: Start | None = None, substeps: int = 1,
+                 history_s: float = 2.0) -> None:
+        self.plant = Plant(walker, start, substeps)
+        self.walker = walker
+        self.t0_s: float | None = None
+        self.t_s = math.nan  # loop time of the current plant state
+        self._history_s = float(history_s)
+        self._hist: deque[tuple[float, float, float, float]] = deque()
+
+    def start(self, now_s: float) -> None:
+        """Fix the time origin (idempotent)."""
+        if self.t0_s is None:
+            self.t0_s = float(now_s)
+            self.t_s = float(now_s)
+            self._record()
+
+    def _record(self) -> None:
+        x, y, h = self.plant.walker_pose()
+        self._hist.append((self.t_s, x, y, h))
+        while len(self._hist) > 2 and self._hist[1][0] < self.t_s - self._history_s:
+            self._hist.popleft()
+
+    def advance(self, now_s: float, v0: float, v1: float, w0: float, w1: float) -> None:
+        """Integrate to ``now_s`` with the belt velocity going linearly from ``v0`` to ``v1``
+        (and the turntable rate from ``w0`` to ``w1``) over the interval."""
+        self.start(now_s)
+        dt = now_s - self.t_s
+        if not dt > 0.0:
+            return
+        assert self.t0_s is not None
+        self.plant.set_velocity(v0, w0)
+        self.plant.advance(self.t_s - self.t0_s, now_s - self.t0_s, (v1 - v0) / dt,
+                           (w1 - w0) / dt)
+        self.plant.set_velocity(v1, w1)  # exact end values (no rounding of v0 + a dt)
+        self.t_s = float(now_s)
+        self._record()
+
+    def pose_at(self, t_s: float) -> tuple[float, float, float, float]:
+        """``(t, x, y, heading)`` of the newest recorded pose at or before ``t_s`` (the
+        oldest one kept if ``t_s`` is earlier)."""
+        best = self._hist[0]
+        for item in reversed(self._hist):
+            if item[0] <= t_s:
+                return item
+        return best
+
+    @property
+    def theta_rad(self) -> float:
+        return float(self.plant.state[_m.THETA])
+
+
+class SimulatedPlatform:
+    """A simulated platform with the drives interface the loop uses.
+
+    ``servo_time_constant_s`` = 0 is an ideal velocity servo (the velocity steps to the
+    set-point, as in :func:`cybercarpet.simulation.simulate`); > 0 a first-order lag.
+    ``quick_stop()`` ramps both axes to zero at the quick-stop decelerations.
+    Fault injection for tests: :meth:`inject_fault` (reported ``ok=False`` until
+    ``enable()``), :meth:`go_silent` (the state stops updating; reported silent).
+    """
+
+    def __init__(self, world: SimWorld, *, servo_time_constant_s: float = 0.0,
+                 quick_stop_decel_m_s2: float = 1.0,
+                 quick_stop_decel_rad_s2: float = 1.0) -> None:
+        for name, value in (("servo_time_constant_s", servo_time_constant_s),
+                            ("quick_stop_decel_m_s2", quick_stop_decel_m_s2),
+                            ("quick_stop_decel_rad_s2", quick_stop_decel_rad_s2)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"SimulatedPlatform.{name} must be finite and >= 0, "
+                                 f"got {value!r}")
+        self.world = world
+        self.tau_s = float(servo_time_constant_s)
+        self.qs_decel = (float(quick_stop_decel_m_s2), float(quick_stop_decel_rad_s2))
+        self._connected = False
+        self._mode = "disabled"  # disabled, enabled, quick stop
+        self._target = (0.0, 0.0)
+        self._fault = ""
+        self._silent = False
+        self._last: PlatformState | None = None
+        self.sent: list[DriveCommand] = []
+        """Every command accepted by :meth:`send` (for tests)."""
+        self.record_sent = False
+
+    # -- lifecycle
+    def connect(self) -> None:
+        self._connected = True
+
+    def enable(self) -> None:
+        if not self._connected:
+            raise DriveError("SimulatedPlatform.enable(): not connected; call connect() first")
+        self._fault = ""
+        self._silent = False
+        self._mode = "enabled"
+        self._target = (0.0, 0.0)
+
+    def close(self) -> None:
+        self._mode = "disabled"
+        self._target = (0.0, 0.0)
+        self._connected = False
+
+    # -- cyclic
+    def send(self, cmd: DriveCommand) -> None:
+        if not (math.isfinite(cmd.v_m_s) and math.isfinite(cmd.omega_rad_s)):
+            raise ValueError(f"SimulatedPlatform.send(): non-finite command {cmd!r}")
+        if self._mode != "enabled":
+            raise DriveError(f"SimulatedPlatform.send(): refused, the drives are {self._mode}")
+        self._target = (float(cmd.v_m_s), float(cmd.omega_rad_s))
+        if self.record_sent:
+            self.sent.append(cmd)
+
+    def sync(self) -> None:
+        """Nothing to do: the state is computed on ``read_state``."""
+
+    def quick_stop(self) -> None:
+        if self._connected:
+            self._mode = "quick stop"
+            self._target = (0.0, 0.0)
+
+    def inject_fault(self, text: str = "simulated drive fault") -> None:
+        self._fault = text
+        self._mode = "quick stop"  # a faulted drive ramps down on its own
+
+    def go_silent(self) -> None:
+        self._silent = True
+
+    def read_state(self, now_s: float) -> PlatformState:
+        w = self.world
+        p = w.plant
+        v0 = float(p.state[_m.V])
+        w0 = float(p.state[_m.OMEGA])
+        if self._silent and self._last is not None:
+            v1, w1 = v0, w0  # the physics goes on; nothing is reported
+        else:
+            v1, w1 = self._next_velocity(now_s - (w.t_s if w.t_s == w.t_s else now_s), v0, w0)
+        w.advance(now_s, v0, v1, w0, w1)
+        if self._silent and self._last is not None:
+            last = self._last
+            return PlatformState(now_s, last.theta_rad, last.v_m_s, last.omega_rad_s,
+                                 ok=False, fault="simulated drives: silent")
+        ok = not self._fault and self._connected
+        fault = self._fault or ("" if self._connected else "not connected")
+        self._last = PlatformState(now_s, w.theta_rad, v1, w1, ok=ok, fault=fault)
+        return self._last
+
+    def _next_velocity(self, dt: float, v0: float, w0: float) -> tuple[float, float]:
+        if not dt > 0:
+            return v0, w0
+        vt, wt = self._target
+        if self._mode == "quick stop":
+            return _ramp(v0, 0.0, self.qs_decel[0] * dt), _ramp(w0, 0.0, self.qs_decel[1] * dt)
+        if self._mode != "enabled":
+            return v0, w0
+        if self.tau_s == 0.0:
+            return vt, wt
+        f = math.exp(-dt / self.tau_s)
+        return vt + (v0 - vt) * f, wt + (w0 - wt) * f
+
+
+def _ramp(x: float, target: float, step: float) -> float:
+    if abs(target - x) <= step:
+        return target
+    return x + math.copysign(step, target - x)
+
+
+class SimulatedTracker:
+    """Walker poses from a :class:`SimWorld` (the tracker interface ``poll(now_s)``).
+
+    ``rate_hz`` None: a sample at every poll; otherwise at that rate.  ``delay_s``: the pose
+    returned is the one of ``now - delay_s`` (``stamp_s`` is its time).  ``noise_m`` and
+    ``heading_noise_rad``: standard deviations of Gaussian noise (seeded by ``seed``).
+    ``silent = True`` makes it return nothing (for tests).
+    """
+
+    def __init__(self, world: SimWorld, *, rate_hz: float | None = None, noise_m: float = 0.0,
+                 heading_noise_rad: float = 0.0, delay_s: float = 0.0, seed: int = 0) -> None:
+        if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"SimulatedTracker.rate_hz must be None or > 0, got {rate_hz!r}")
+        for name, value in (("noise_m", noise_m), ("heading_noise_rad", heading_noise_rad),
+                            ("delay_s", delay_s)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"SimulatedTracker.{name} must be finite and >= 0, "
+                                 f"got {value!r}")
+        self.world = world
+        self.period_s = None if rate_hz is None else 1.0 / rate_hz
+        self.noise_m = float(noise_m)
+        self.heading_noise_rad = float(heading_noise_rad)
+        self.delay_s = float(delay_s)
+        self._rng = random.Random(seed)
+        self._next = -math.inf
+        self._seq = 0
+        self.silent = False
+        self.override: Callable[[TrackerSample], TrackerSample] | None = None
+        """Optional rewrite of each sample (tests inject NaN or jumps with it)."""
+
+    def poll(self, now_s: float) -> TrackerSample | None:
+        self.world.start(now_s)
+        if self.silent:
+            return None
+        if self.period_s is not None:
+            if now_s < self._next:
+                return None
+            self._next = max(self._next + self.period_s, now_s - self.period_s) if (
+                self._next > -math.inf) else now_s + self.period_s
+        t, x, y, h = self.world.pose_at(now_s - self.delay_s)
+        if self.noise_m > 0:
+            x += self._rng.gauss(0.0, self.noise_m)
+            y += self._rng.gauss(0.0, self.noise_m)
+        if self.heading_noise_rad > 0:
+            h += self._rng.gauss(0.0, self.heading_noise_rad)
+        self._seq += 1
+        sample = TrackerSample(stamp_s=t, received_s=float(now_s), seq=self._seq, x_m=x,
+                               y_m=y, heading_rad=h)
+        return self.override(sample) if self.override is not None else sample
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+# ---------------------------------------------------------------------------- emulator
+def drive_source(belt, turntable, config: Cia402Config) -> Callable[[], tuple[float, float,
+                                                                              float]]:
+    """``() -> (theta, v, omega)`` in SI from two ``SimulatedCia402Drive``s: the turntable's
+    position and both actual velocities, converted with ``config``'s scaling."""
+
+    def read() -> tuple[float, float, float]:
+        return (config.turntable_counts_to_rad(turntable.position),
+                config.belt_counts_to_velocity(belt.velocity),
+                config.turntable_counts_to_rad(turntable.velocity))
+
+    return read
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatedSample:
+    """One pose the emulator sent: monotonic send time, absolute pose, and the plant's
+    virtual pose at that time (the walker's intended path)."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    heading_rad: float
+    virtual_x_m: float
+    virtual_y_m: float
+    virtual_heading_rad: float
+
+
+class TrackerEmulator:
+    """The walker physics on its own thread, sending tracker datagrams to the loop.
+
+    Every ``1/physics_hz`` it integrates the plant over the last interval with the platform
+    velocities read then (``platform_source() -> (theta, v, omega)``, e.g.
+    :func:`drive_source`: the drives' actual velocities drive the physics and the turntable
+    angle is the encoder's), and every ``1/rate_hz`` it sends the walker pose, stamped with
+    ``time.monotonic()`` at sending, as UDP JSON (``protocol="udp"``) or as a NatNet frame of
+    data (``protocol="natnet"``, rigid body ``rigid_body_id``, mapping ``natnet_config``).
+
+    Faults for tests: :meth:`set_fault` with ``"silent"``, ``"nan"`` (x is NaN) or
+    ``"jump"`` (x offset by ``jump_m``), ``None`` to clear.  ``sent`` records what was sent,
+    ``platform_trace`` the platform states read.
+    Use as a context manager or call :meth:`start`/:meth:`stop`.
+    """
+
+    def __init__(self, walker: Walker, platform_source: Callable[[], tuple[float, float,
+                                                                          float]],
+                 port: int, *, host: str = "127.0.0.1", protocol: str = "udp",
+                 start: Start | None = None, rate_hz: float = 200.0,
+                 physics_hz: float = 1000.0, rigid_body_id: int = 1,
+                 natnet_config=None, jump_m: float = 1.0) -> None:
+        if protocol not in ("udp", "natnet"):
+            raise ValueError(f"protocol must be 'udp' or 'natnet', got {protocol!r}")
+        if not (math.isfinite(rate_hz) and 0 < rate_hz <= 10_000):
+            raise ValueError(f"rate_hz must be in (0, 10000], got {rate_hz!r}")
+        if not (math.isfinite(physics_hz) and 0 < physics_hz <= 100_000):
+            raise ValueError(f"physics_hz must be in (0, 100000], got {physics_hz!r}")
+        self.walker = walker
+        self.platform_source = platform_source
+        self.protocol = protocol
+        self.host = host
+        self.port = port
+        self.start_pose = start or Start()
+        self.period_s = 1.0 / rate_hz
+        self.physics_dt_s = 1.0 / physics_hz
+        self.rigid_body_id = rigid_body_id
+        self.jump_m = float(jump_m)
+        if protocol == "natnet":
+            from cybercarpet.live.tracker.natnet import NatNetConfig
+
+            self.natnet_config = natnet_config or NatNetConfig(rigid_body_id=rigid_body_id)
+        else:
+            self.natnet_config = None
+        self.sent: list[EmulatedSample] = []
+        self.platform_trace: list[tuple[float, float, float, float]] = []
+        """``(t, theta, v, omega)`` read from ``platform_source`` at every physics tick."""
+        self.t0_s = math.nan
+        self.error: BaseException | None = None
+        self._fault: str | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> TrackerEmulator:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def set_fault(self, kind: str | None) -> None:
+        if kind not in (None, "silent", "nan", "jump"):
+            raise ValueError(f"fault must be None, 'silent', 'nan' or 'jump', got {kind!r}")
+        with self._lock:
+            self._fault = kind
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("TrackerEmulator already started")
+        self._stop.clear()
+        ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(ready,),
+                                        name="tracker-emulator", daemon=True)
+        self._thread.start()
+        ready.wait(2.0)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+
+    def _run(self, ready: threading.Event) -> None:
+        try:
+            if self.protocol == "udp":
+                from cybercarpet.live.tracker.udp_json import UdpJsonTrackerSender
+
+                sender = UdpJsonTrackerSender(self.host, self.port)
+            else:
+                from cybercarpet.live.tracker.natnet import NatNetSender
+
+                sender = NatNetSender(self.host, self.port, self.natnet_config.version)
+            try:
+                self._loop(sender, ready)
+            finally:
+                sender.close()
+        except BaseException as exc:  # surfaced through .error
+            self.error = exc
+            ready.set()
+
+    def _loop(self, sender, ready: threading.Event) -> None:
+        from cybercarpet.live.tracker.natnet import platform_pose_to_rigid_body
+
+        plant = Plant(self.walker, self.start_pose)
+        t0 = time.monotonic()
+        self.t0_s = t0
+        last = t0
+        next_send = t0
+        seq = 0
+        ready.set()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now > last:
+                plant.advance(last - t0, now - t0)  # velocities held since the last tick
+                last = now
+            theta, v, omega = self.platform_source()
+            self.platform_trace.append((now, theta, v, omega))
+            if math.isfinite(theta):
+                plant.state[_m.THETA] = theta
+            if math.isfinite(v) and math.isfinite(omega):
+                plant.set_velocity(v, omega)
+            if now >= next_send:
+                next_send = max(next_send + self.period_s, now)
+                with self._lock:
+                    fault = self._fault
+                x, y, h = plant.walker_pose()
+                vx, vy, vh = plant.virtual_pose()
+                if fault == "nan":
+                    x = math.nan
+                elif fault == "jump":
+                    x += self.jump_m
+                if fault != "silent":
+                    seq += 1
+                    t_send = time.monotonic()
+                    if self.protocol == "udp":
+                        sender.send(x=x, y=y, heading=h, t=t_send, seq=seq)
+                    else:
+                        body = platform_pose_to_rigid_body(self.rigid_body_id, x, y, h,
+                                                           self.natnet_config)
+                        sender.send_frame(seq, [body], timestamp_s=t_send)
+                    self.sent.append(EmulatedSample(t_send, x, y, h, vx, vy, vh))
+            wake = min(next_send, time.monotonic() + self.physics_dt_s)
+            delay = wake - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
