@@ -477,13 +477,14 @@ def _controller(t: _Table, platform: PlatformConfig) -> ControllerConfig:
     if "deadzone" in t.data:
         raw = t.data.pop("deadzone")
         valid = (f"must be an array of two numbers [R_off, R_on] with "
-                 f"0 <= R_off < R_on <= platform.safe_radius_m ({platform.safe_radius_m:g})")
+                 f"0 < R_off <= R_on <= platform.safe_radius_m ({platform.safe_radius_m:g}), "
+                 "as cybercarpet.control.DeadZone requires")
         if (not isinstance(raw, list) or len(raw) != 2
                 or any(isinstance(x, bool) or not isinstance(x, int | float) for x in raw)):
             raise t.error("deadzone", f"{valid}, got {_describe(raw)}")
         r_off, r_on = float(raw[0]), float(raw[1])
         if not (math.isfinite(r_off) and math.isfinite(r_on)
-                and 0.0 <= r_off < r_on <= platform.safe_radius_m):
+                and 0.0 < r_off <= r_on <= platform.safe_radius_m):
             raise t.error("deadzone", f"{valid}, got {raw!r}")
         deadzone = (r_off, r_on)
     feedforward = t.boolean("feedforward", None) if "feedforward" in t.data else None
