@@ -343,17 +343,21 @@ class Controller:
 
         Raises :class:`SingularityError` for the decoupling law on its singular set.
         """
-        status, c, out = _k.step_tuples(
-            self.params, tuple.__new__(tuple, state), tuple.__new__(tuple, meas)
-        )
+        # plain tuples cross the boundary (a named tuple costs numba's dispatcher more), and
+        # the results are wrapped with tuple.__new__, twice as fast as _make: the live loop
+        # calls this at up to 1 kHz
+        status, c, out = _k.step_tuples(self.params, _tuple(tuple, state), _tuple(tuple, meas))
         if status != _k.STATUS_OK:
             raise SingularityError(singular_message(meas.t_s, meas.x_m, meas.y_m, meas.theta_rad))
-        return Command._make(out), ControllerState._make(c)
+        return _tuple(Command, out), _tuple(ControllerState, c)
 
     def step_into(self, c: np.ndarray, m: np.ndarray, out: np.ndarray) -> int:
         """Allocation-free step on raw arrays (layouts in :mod:`cybercarpet.control.step`);
         ``c`` is updated in place; returns the status code."""
         return _k.controller_step(self.params, c, m, out)
+
+
+_tuple = tuple.__new__
 
 
 def singular_message(t: float, x: float, y: float, theta: float) -> str:
