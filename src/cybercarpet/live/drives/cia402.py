@@ -30,6 +30,7 @@ reports the drives as silent once ``response_timeout_s`` has passed.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import logging
 import math
@@ -752,18 +753,20 @@ class Cia402Platform:
             raise DriveError(f"{axis.label}: not connected", axis=axis.name, node_id=axis.node_id)
         return axis.node
 
-    def _sdo_read(self, axis: _Axis, index: int, subindex: int, what: str) -> bytes:
+    @contextlib.contextmanager
+    def _sdo_errors(self, axis: _Axis, action: str, index: int, subindex: int, what: str):
+        """Turn the SDO and CAN errors of one transfer into a :class:`DriveError` naming the
+        axis, the object and what went wrong (a CAN error is also latched as a bus error)."""
+        obj = f"{what} (0x{index:04X}:{subindex:02X})"
         try:
-            return self._node(axis).sdo.upload(index, subindex)
+            yield
         except SdoAbortedError as exc:
-            raise DriveError(
-                f"{axis.label}: SDO read of {what} (0x{index:04X}:{subindex:02X}) aborted: {exc}",
-                axis=axis.name, node_id=axis.node_id,
-            ) from exc
+            raise DriveError(f"{axis.label}: SDO {action} of {obj} aborted: {exc}",
+                             axis=axis.name, node_id=axis.node_id) from exc
         except SdoCommunicationError as exc:
             raise DriveError(
-                f"{axis.label}: no SDO response reading {what} (0x{index:04X}:{subindex:02X}) "
-                f"within {self.config.sdo_timeout_s:g} s: {exc}",
+                f"{axis.label}: no SDO response to the {action} of {obj} within "
+                f"{self.config.sdo_timeout_s:g} s: {exc}",
                 axis=axis.name, node_id=axis.node_id,
             ) from exc
         except can.CanError as exc:
@@ -771,25 +774,13 @@ class Cia402Platform:
             raise DriveError(f"{axis.label}: CAN send failed: {exc}", axis=axis.name,
                              node_id=axis.node_id) from exc
 
+    def _sdo_read(self, axis: _Axis, index: int, subindex: int, what: str) -> bytes:
+        with self._sdo_errors(axis, "read", index, subindex, what):
+            return self._node(axis).sdo.upload(index, subindex)
+
     def _sdo_write(self, axis: _Axis, index: int, subindex: int, data: bytes, what: str) -> None:
-        try:
+        with self._sdo_errors(axis, "write", index, subindex, what):
             self._node(axis).sdo.download(index, subindex, data)
-        except SdoAbortedError as exc:
-            raise DriveError(
-                f"{axis.label}: SDO write of {what} (0x{index:04X}:{subindex:02X}) aborted: "
-                f"{exc}",
-                axis=axis.name, node_id=axis.node_id,
-            ) from exc
-        except SdoCommunicationError as exc:
-            raise DriveError(
-                f"{axis.label}: no SDO response writing {what} (0x{index:04X}:{subindex:02X}) "
-                f"within {self.config.sdo_timeout_s:g} s: {exc}",
-                axis=axis.name, node_id=axis.node_id,
-            ) from exc
-        except can.CanError as exc:
-            self._note_bus_error(f"send failed: {exc}")
-            raise DriveError(f"{axis.label}: CAN send failed: {exc}", axis=axis.name,
-                             node_id=axis.node_id) from exc
 
     def _read_statusword(self, axis: _Axis) -> int:
         raw = self._sdo_read(axis, OBJ_STATUSWORD, 0, "statusword")

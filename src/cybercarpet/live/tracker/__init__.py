@@ -155,6 +155,18 @@ class SequenceGate:
         self._last_accept_s = now_s
         return verdict
 
+    def admit(self, seq: int, now_s: float, stats: dict[str, int]) -> bool:
+        """:meth:`offer` that counts the verdict in ``stats`` (``stale_seq``, ``resync``,
+        ``accepted``); True when the sample is accepted."""
+        verdict = self.offer(seq, now_s)
+        if verdict == "stale":
+            stats["stale_seq"] += 1
+            return False
+        if verdict == "resync":
+            stats["resync"] += 1
+        stats["accepted"] += 1
+        return True
+
 
 def validate_host(field: str, host: object) -> None:
     """Raise ValueError unless ``host`` is a non-empty str without whitespace (IPv4 or a name)."""

@@ -904,13 +904,8 @@ class NatNetTracker(UdpSocketOwner):
             except Exception:  # noqa: BLE001 - a parser bug must not stop the control loop
                 self._stats["internal_error"] += 1
                 continue
-            verdict = self._gate.offer(frame.frame_number, now_s)
-            if verdict == "stale":
-                self._stats["stale_seq"] += 1
+            if not self._gate.admit(frame.frame_number, now_s, self._stats):
                 continue
-            if verdict == "resync":
-                self._stats["resync"] += 1
-            self._stats["accepted"] += 1
             self.last_frame = frame
             best = TrackerSample(
                 stamp_s=frame.timestamp_s,

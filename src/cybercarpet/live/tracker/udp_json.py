@@ -223,13 +223,8 @@ class UdpJsonTracker(UdpSocketOwner):
             except Exception:  # noqa: BLE001 - a parser bug must not stop the control loop
                 self._stats["internal_error"] += 1
                 continue
-            verdict = self._gate.offer(sample.seq, now_s)
-            if verdict == "stale":
-                self._stats["stale_seq"] += 1
+            if not self._gate.admit(sample.seq, now_s, self._stats):
                 continue
-            if verdict == "resync":
-                self._stats["resync"] += 1
-            self._stats["accepted"] += 1
             best = sample  # the gate only lets through increasing seqs (or a resync restart)
         return best
 
