@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from cybercarpet.simulation import SimulationResult
@@ -49,9 +50,7 @@ def path_figure(
     ex = SEGMENT_LEN_M * np.cos(heading[idx])
     ey = SEGMENT_LEN_M * np.sin(heading[idx])
     segs = np.stack([np.stack([x[idx], y[idx]], -1), np.stack([x[idx] + ex, y[idx] + ey], -1)], 1)
-    from matplotlib.collections import LineCollection
-
-    ax.add_collection(LineCollection(segs, colors="C3", lw=1.0, label="walker orientation"))
+    ax.add_collection(LineCollection(list(segs), colors="C3", lw=1.0, label="walker orientation"))
     ax.plot(x[0], y[0], "^", color="k", ms=8, label="Init")
     ax.plot(0.0, 0.0, "+", color="k", ms=10)
     lim = max(boundary_m * 1.1, float(np.max(np.abs(np.concatenate([x, y])))) + 0.3)

@@ -188,7 +188,7 @@ def load_path_csv(path: str | Path, start_heading_rad: float = PI / 2) -> Walker
             f"t, x, y, heading; missing {', '.join(missing)}"
         )
     idx = [names.index(c) for c in ("t", "x", "y", "heading")]
-    rows = []
+    rows: list[list[float]] = []
     for lineno, ln in lines[1:]:
         fields = next(csv.reader([ln]))
         try:

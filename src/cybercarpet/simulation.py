@@ -456,14 +456,15 @@ def simulate_batch(
     controller must have the same ``rate_hz``.  A loop whose decoupling law meets its
     singularity stops there and is flagged in ``singular``.
     """
-    items = [list(x) if isinstance(x, Sequence) else None for x in (walkers, controllers, starts)]
-    sizes = {len(x) for x in items if x is not None}
+    sizes = {len(x) for x in (walkers, controllers, starts) if isinstance(x, Sequence)}
     if len(sizes) > 1:
         raise ValueError(f"walkers, controllers and starts have different lengths: {sizes}")
     n = sizes.pop() if sizes else 1
-    ws = items[0] or [walkers] * n
-    cs = items[1] or [controllers] * n
-    ss = items[2] or [starts or Start()] * n
+    ws: list[Walker] = list(walkers) if isinstance(walkers, Sequence) else [walkers] * n
+    cs: list[Controller] = (
+        list(controllers) if isinstance(controllers, Sequence) else [controllers] * n
+    )
+    ss: list[Start] = list(starts) if isinstance(starts, Sequence) else [starts or Start()] * n
     rates = {c.rate_hz for c in cs}
     if len(rates) != 1:
         raise ValueError(f"all controllers of a batch must share one rate_hz, got {sorted(rates)}")

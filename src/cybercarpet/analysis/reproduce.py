@@ -14,11 +14,13 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from matplotlib.figure import Figure
+
 from cybercarpet import plotting as P
 from cybercarpet.analysis.claims import ClaimResult, Runs, evaluate
 
 #: (file name, caption, maker) for every figure of both papers.
-FIGURES: list[tuple[str, str, Callable[[Runs], object]]] = [
+FIGURES: list[tuple[str, str, Callable[[Runs], Figure]]] = [
     ("paper1-fig3.png", "Paper 1, Fig. 3. Virtual straight line: walker absolute locomotion "
      "under controller (13) with the sgn law (6)-(7) and a dead zone with hysteresis.",
      lambda r: P.absolute_path_figure(r.get("fig3"), "Paper 1, Fig. 3: straight line, "

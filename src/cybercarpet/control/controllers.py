@@ -75,9 +75,8 @@ class DecouplingPILaw:
 
     def __post_init__(self) -> None:
         _positive(type(self).__name__, "k", self.k)
-        if self.k_i is None:
-            object.__setattr__(self, "k_i", self.k**2 / 4.0)
-        _positive(type(self).__name__, "k_i", self.k_i)
+        k_i = self.k**2 / 4.0 if self.k_i is None else self.k_i
+        object.__setattr__(self, "k_i", _positive(type(self).__name__, "k_i", k_i))
         _positive(type(self).__name__, "singular_tol", self.singular_tol)
 
 
