@@ -17,7 +17,6 @@ from __future__ import annotations
 import csv
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 from numba import prange
 
 from cybercarpet import model as _m
+from cybercarpet._files import atomic_open
 from cybercarpet._jit import kernel, loop_kernel, parallel_kernel
 from cybercarpet.control import step as _k
 from cybercarpet.control.controllers import Controller, SingularityError, singular_message
@@ -365,17 +365,9 @@ def summary_metrics(
 def write_csv(path: Path, data: dict[str, np.ndarray]) -> Path:
     names = list(data)
     cols = np.column_stack([np.asarray(data[n], dtype=float) for n in names])
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(names)
-            np.savetxt(fh, cols, delimiter=",", fmt="%.10g")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, newline="") as fh:
+        csv.writer(fh).writerow(names)
+        np.savetxt(fh, cols, delimiter=",", fmt="%.10g")
     return path
 
 

@@ -9,14 +9,13 @@ the value this implementation measures and whether the claim holds, then shows t
 from __future__ import annotations
 
 import datetime as _dt
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 from matplotlib.figure import Figure
 
 from cybercarpet import plotting as P
+from cybercarpet._files import atomic_open
 from cybercarpet.analysis.claims import ClaimResult, Runs, evaluate
 
 #: (file name, caption, maker) for every figure of both papers.
@@ -70,17 +69,6 @@ FIGURES: list[tuple[str, str, Callable[[Runs], Figure]]] = [
 ]  # fmt: skip
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def report_markdown(
     claims: list[ClaimResult], figures: list[tuple[str, str]], rate_hz: float
 ) -> str:
@@ -128,5 +116,6 @@ def reproduce(
     say("claims")
     claims = evaluate(runs)
     report = out / "report.md"
-    _atomic_write(report, report_markdown(claims, written, rate_hz))
+    with atomic_open(report) as fh:
+        fh.write(report_markdown(claims, written, rate_hz))
     return report
