@@ -530,7 +530,10 @@ def _write_outputs(
         with ui.status(f"writing {out_dir / 'timeseries.csv'}"):
             written.append(result.to_csv(out_dir / "timeseries.csv"))
         metrics_path = out_dir / "metrics.json"
-        metrics_path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        from cybercarpet._files import atomic_open
+
+        with atomic_open(metrics_path) as fh:
+            fh.write(json.dumps(summary, indent=2) + "\n")
         written.append(metrics_path)
     except OSError as e:
         raise RunError(f"--out: cannot write to '{out_dir}': {e.strerror or e}") from None
