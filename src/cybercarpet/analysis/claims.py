@@ -105,6 +105,17 @@ RUN_SPECS: dict[str, Callable[[float], SimulationResult]] = {
         get_scenario("still"), _ctl(r, feedback=SignLaw(), feedforward=None), 10.0,
         Start(x_m=1.2, y_m=-0.7, theta_rad=0.4),
     ),  # fmt: skip
+    "still_sgn_dz": lambda r: simulate(
+        get_scenario("still"), _ctl(r, feedback=SignLaw(), deadzone=DeadZone(), feedforward=None),
+        10.0, Start(x_m=1.2, y_m=-0.7, theta_rad=0.4),
+    ),  # fmt: skip
+    # Sect. 3.2: chattering of the sgn law near the centre, hysteresis of the dead zone
+    "straight_sgn": lambda r: simulate(STRAIGHT, _ctl(r, feedback=SignLaw()), 20.0),
+    "straight_smooth": lambda r: simulate(STRAIGHT, _ctl(r), 20.0),
+    "square_sgn_dz": lambda r: simulate(SQUARE, _ctl(r, feedback=SignLaw(), deadzone=DeadZone())),
+    "square_sgn_dz0": lambda r: simulate(
+        SQUARE, _ctl(r, feedback=SignLaw(), deadzone=DeadZone(0.05, 0.05))
+    ),
     "still_smooth": lambda r: simulate(
         get_scenario("still"), _ctl(r, feedback=SmoothLaw(), feedforward=None), 10.0,
         Start(x_m=1.2, y_m=-0.7, theta_rad=0.4),
@@ -282,6 +293,36 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
             f"closed loop {eq}: distance of the path from that line < 1e-6 m; R decreases",
             f"max deviation {dev:.1e} m; R {res.radius[0]:.3f} -> {res.radius[-1]:.2e} m",
             dev < 1e-6 and res.radius[-1] < res.radius[0])
+    sdz = runs.get("still_sgn_dz")
+    off = np.flatnonzero(sdz["deadzone_on"] == 0)
+    k_off = int(off[0]) if len(off) else len(sdz["t"]) - 1
+    after = float(max(np.abs(sdz["v"][k_off:]).max(), np.abs(sdz["omega"][k_off:]).max()))
+    add("1", "Sect. 3.2.1", "With the dead zone and a standing walker, the platform stops as soon "
+        "as the walker is brought inside it, at the cost of an error of at most R_off.",
+        "after the first sample with R < R_off = 0.05 m the commands are exactly 0 and the "
+        "walker stays there", f"dead zone entered at t = {sdz['t'][k_off]:.3f} s with R = "
+        f"{sdz.radius[k_off]:.4f} m; max |v|, |omega| afterwards {after:g}; final R "
+        f"{sdz.radius[-1]:.4f} m", len(off) > 0 and after == 0.0
+        and sdz.radius[-1] < 0.05)  # fmt: skip
+    tail = slice(round(10 * runs.rate_hz), None)
+    flips_sgn = int(np.sum(np.diff(np.sign(runs.get("straight_sgn")["omega_fb"][tail])) != 0))
+    flips_smooth = int(np.sum(np.diff(np.sign(runs.get("straight_smooth")["omega_fb"][tail])) != 0))
+    jump_sgn = float(np.abs(np.diff(runs.get("straight_sgn")["omega_ref"][tail])).max())
+    jump_smooth = float(np.abs(np.diff(runs.get("straight_smooth")["omega_ref"][tail])).max())
+    add("1", "Sect. 3.2, 3.2.2", "Law (6)-(7) makes omega chatter when the walker is near the "
+        "centre; with the smooth law (10)-(11) omega converges to zero and no chattering occurs.",
+        "straight walk with feedforward, 10-20 s, no dead zone: the sgn law's omega feedback "
+        "changes sign > 100 times with jumps > 1 rad/s per sample; the smooth law's never, with "
+        "jumps < 1e-3 rad/s", f"sign changes {flips_sgn} vs {flips_smooth}; largest "
+        f"omega_c step {jump_sgn:.3f} vs {jump_smooth:.1e} rad/s",
+        flips_sgn > 100 and jump_sgn > 1.0 and flips_smooth == 0 and jump_smooth < 1e-3)
+    sw_h = int(np.sum(np.diff(runs.get("square_sgn_dz")["deadzone_on"]) != 0))
+    sw_0 = int(np.sum(np.diff(runs.get("square_sgn_dz0")["deadzone_on"]) != 0))
+    add("1", "Sect. 3.2.1", "With the walker in locomotion the commands may chatter at the "
+        "border of the dead zone; hysteresis (R_off < R_on) reduces the frequency of that "
+        "chattering.", "on the square walk (sgn law + feedforward), the number of dead-zone "
+        "switches with R_off/R_on = 0.05/0.1 m is less than a tenth of that with 0.05/0.05 m",
+        f"{sw_h} switches with hysteresis, {sw_0} without", sw_h * 10 < sw_0)
     iolr = runs.get("still_iol")
     t = iolr["t"]
     expo = float(np.max(np.abs(iolr["x"] - iolr["x"][0] * np.exp(-t))))
