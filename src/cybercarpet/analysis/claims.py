@@ -296,19 +296,19 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
     sdz = runs.get("still_sgn_dz")
     off = np.flatnonzero(sdz["deadzone_on"] == 0)
     k_off = int(off[0]) if len(off) else len(sdz["t"]) - 1
-    after = float(max(np.abs(sdz["v"][k_off:]).max(), np.abs(sdz["omega"][k_off:]).max()))
+    moved = float(max(np.abs(sdz["v"][k_off:]).max(), np.abs(sdz["omega"][k_off:]).max()))
     add("1", "Sect. 3.2.1", "With the dead zone and a standing walker, the platform stops as soon "
         "as the walker is brought inside it, at the cost of an error of at most R_off.",
         "after the first sample with R < R_off = 0.05 m the commands are exactly 0 and the "
         "walker stays there", f"dead zone entered at t = {sdz['t'][k_off]:.3f} s with R = "
-        f"{sdz.radius[k_off]:.4f} m; max |v|, |omega| afterwards {after:g}; final R "
-        f"{sdz.radius[-1]:.4f} m", len(off) > 0 and after == 0.0
+        f"{sdz.radius[k_off]:.4f} m; max |v|, |omega| afterwards {moved:g}; final R "
+        f"{sdz.radius[-1]:.4f} m", len(off) > 0 and moved == 0.0
         and sdz.radius[-1] < 0.05)  # fmt: skip
-    tail = slice(round(10 * runs.rate_hz), None)
-    flips_sgn = int(np.sum(np.diff(np.sign(runs.get("straight_sgn")["omega_fb"][tail])) != 0))
-    flips_smooth = int(np.sum(np.diff(np.sign(runs.get("straight_smooth")["omega_fb"][tail])) != 0))
-    jump_sgn = float(np.abs(np.diff(runs.get("straight_sgn")["omega_ref"][tail])).max())
-    jump_smooth = float(np.abs(np.diff(runs.get("straight_smooth")["omega_ref"][tail])).max())
+    late = slice(round(10 * runs.rate_hz), None)
+    flips_sgn = int(np.sum(np.diff(np.sign(runs.get("straight_sgn")["omega_fb"][late])) != 0))
+    flips_smooth = int(np.sum(np.diff(np.sign(runs.get("straight_smooth")["omega_fb"][late])) != 0))
+    jump_sgn = float(np.abs(np.diff(runs.get("straight_sgn")["omega_ref"][late])).max())
+    jump_smooth = float(np.abs(np.diff(runs.get("straight_smooth")["omega_ref"][late])).max())
     add("1", "Sect. 3.2, 3.2.2", "Law (6)-(7) makes omega chatter when the walker is near the "
         "centre; with the smooth law (10)-(11) omega converges to zero and no chattering occurs.",
         "straight walk with feedforward, 10-20 s, no dead zone: the sgn law's omega feedback "
