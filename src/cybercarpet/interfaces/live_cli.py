@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import signal
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,11 @@ def add_run(subparsers: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--operator-port", type=int, default=DEFAULT_OPERATOR_PORT, metavar="PORT",
                    help=f"UDP port of the operator socket on 127.0.0.1 (default: "
                         f"{DEFAULT_OPERATOR_PORT}; 0: any free port, printed at start)")
+    p.add_argument("--keyboard", action="store_true",
+                   help="steer the simulated walker from the keyboard instead of the "
+                        "[sim] scenario: up/down (or w/s) walk faster/slower, left/right "
+                        "(or a/d) turn, space stands still, q stops (needs a terminal and the "
+                        "simulated tracker)")
     p.add_argument("--json", action="store_true",
                    help="print the final summary as one JSON object")
     p.set_defaults(func=cmd_run)
@@ -184,6 +190,12 @@ def cmd_run(args: argparse.Namespace, ui: _cli.UI) -> int:
         safety = dataclasses.replace(cfg.safety_config(), dt_s=1.0 / rate)
     except ValueError as e:
         raise UsageError(f"--rate {rate:g}: {_one_line(e)}") from None
+    if args.keyboard:  # checked before anything is opened or created
+        if cfg.tracker.source != "sim":
+            raise UsageError(f"--keyboard steers the simulated walker: {cfg.source} has "
+                             f"tracker.source = {cfg.tracker.source!r}, not \"sim\"")
+        if not sys.stdin.isatty():
+            raise UsageError("--keyboard needs a terminal on standard input")
     log_path = args.log if args.log is not None else cfg.log.resolve_path()
     if log_path.exists():
         raise UsageError(f"--log: '{log_path}' already exists (a log is never overwritten)")
@@ -219,10 +231,19 @@ def cmd_run(args: argparse.Namespace, ui: _cli.UI) -> int:
             thing.close()
         raise
 
+    if args.keyboard:
+        walker_name = "keyboard"
     status = None if ui.quiet else ui.warn
     loop = LiveLoop(controller, SafetySupervisor(safety), tracker, platform, vr=vr, log=log,
                     operator=operator, status=status, walker=walker_name,
                     boundary_m=cfg.platform.radius_m)
+    keyboard = None
+    if args.keyboard:
+        from cybercarpet.live.keyboard import KeyboardWalker
+
+        keyboard = KeyboardWalker(platform.world, on_quit=lambda: loop.request_stop("key q"))
+        keyboard.start(sys.stdin)
+        ui.warn("keyboard: up/down walk faster/slower, left/right turn, space stand, q stop")
     if not ui.quiet:
         ui.warn(f"cybercarpet run: {cfg.source}, {controller.describe()}; log {log_path}; "
                 f"operator socket udp://{operator.address[0]}:{operator.address[1]}")
@@ -241,6 +262,8 @@ def cmd_run(args: argparse.Namespace, ui: _cli.UI) -> int:
             loop.warm_up()
         result = loop.run(args.duration)
     finally:
+        if keyboard is not None:
+            keyboard.close()
         for s, h in previous.items():
             signal.signal(s, h)
     return _report_run(result, log_path, cfg.controller.law, args, ui)
