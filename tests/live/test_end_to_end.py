@@ -273,7 +273,7 @@ def test_square_over_udp_json(make_rig: Callable[..., Rig]) -> None:
     frames = drain(rig.sniffer)
     assert result.faults == []
     assert result.final_mode == "STOPPED"
-    assert result.stop_reason == "operator stop()"  # the end of --duration
+    assert result.stop_reason.startswith("duration")  # the end of --duration
     assert result.cycles > 0.95 * 16.0 * 500
     # the walker stayed on the platform (true poses, from the physics)
     assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m

@@ -10,6 +10,7 @@ socket.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable
 
@@ -52,15 +53,22 @@ def mode_times(rig: Rig) -> list[tuple[float, str, str]]:
     return [(m["t_s"], m["mode"], m.get("stop_reason", "")) for m in log.channels["/safety"]]
 
 
-def check_controlled_stop(rig: Rig, t_fault: float, reason: str, within_s: float) -> None:
-    """Stopped (both axes at zero, mode STOPPED) within ``within_s`` of the fault, with
-    ``reason`` in the log (stop reason and an event), and within the limits throughout."""
+def check_controlled_stop(rig: Rig, t_fault: float, reason: str, detect_s: float) -> None:
+    """The stop begins within ``detect_s`` of the fault and reaches STOPPED (both axes at
+    zero) within the ramp's number of cycles, with ``reason`` in the log (stop reason and
+    an event), and within the limits throughout.  The ramp is counted in cycles, not
+    seconds: each cycle lowers the command by at most the acceleration limit times the
+    period, so on a loaded machine that skips cycles the ramp takes longer in wall time."""
     frames = drain(rig.sniffer)
     assert_sent_within_limits(rig, frames)
     modes = mode_times(rig)
-    stopped = [t for t, mode, _ in modes if mode == "STOPPED" and t >= t_fault]
-    assert stopped, "never reached STOPPED"
-    assert stopped[0] - t_fault <= within_s, (stopped[0] - t_fault, within_s)
+    after = [(t, mode) for t, mode, _ in modes if t >= t_fault]
+    i_stop = next((i for i, (_t, mode) in enumerate(after) if mode != "RUNNING"), None)
+    i_done = next((i for i, (_t, mode) in enumerate(after) if mode == "STOPPED"), None)
+    assert i_stop is not None and i_done is not None, "never reached STOPPED"
+    assert after[i_stop][0] - t_fault <= detect_s, (after[i_stop][0] - t_fault, detect_s)
+    ramp_cycles = math.ceil(ramp_time(rig) / rig.cfg.loop.dt_s) + 2
+    assert i_done - i_stop <= ramp_cycles, (i_done - i_stop, ramp_cycles)
     assert all(mode == "RUNNING" for t, mode, _ in modes if t < t_fault - 0.01 and
                t > modes[0][0] + 0.5)
     assert reason in modes[-1][2]
@@ -98,7 +106,7 @@ def test_tracker_silent(make_rig: Callable[..., Rig]) -> None:
     assert result.stop_reason.startswith("tracker stale")
     assert result.counters["tracker_stale"] == 1
     stale = rig.cfg.safety.tracker_stale_s
-    check_controlled_stop(rig, done[0], "tracker stale", stale + ramp_time(rig) + 0.1)
+    check_controlled_stop(rig, done[0], "tracker stale", stale + 0.1)
 
 
 def test_tracker_nan_then_jumps(make_rig: Callable[..., Rig]) -> None:
@@ -119,7 +127,7 @@ def test_tracker_nan_then_jumps(make_rig: Callable[..., Rig]) -> None:
     assert all(mode == "RUNNING" for t, mode, _ in modes if done[1] <= t < done[2]), (
         "the NaN burst alone must not stop the platform")
     stale = rig.cfg.safety.tracker_stale_s
-    check_controlled_stop(rig, done[2], "tracker stale", stale + ramp_time(rig) + 0.1)
+    check_controlled_stop(rig, done[2], "tracker stale", stale + 0.1)
     log = read_log(rig.log_path)
     reasons = {m.get("reason") for m in log.channels["/tracker"]}
     assert {"non_finite", "jump"} <= reasons
@@ -133,7 +141,7 @@ def test_drive_fault_mid_walk(make_rig: Callable[..., Rig]) -> None:
     assert result.stop_reason.startswith("drive not ok")
     assert "belt drive (node 1): Fault" in result.stop_reason
     assert "0x2310" in result.stop_reason  # the EMCY error code, decoded
-    check_controlled_stop(rig, done[0], "drive not ok", ramp_time(rig) + 0.2)
+    check_controlled_stop(rig, done[0], "drive not ok", 0.2)
     # the healthy turntable was quick-stopped at its configured deceleration (= eta_max)
     actual_decel_within(rig, done[0], 3, rig.cfg.limits.eta_max_rad_s2)
 
@@ -145,7 +153,7 @@ def test_drive_goes_silent(make_rig: Callable[..., Rig]) -> None:
     assert result.faults == []
     assert "turntable drive (node 2): silent" in result.stop_reason
     timeout = rig.can_config.response_timeout_s
-    check_controlled_stop(rig, done[0], "silent", timeout + ramp_time(rig) + 0.2)
+    check_controlled_stop(rig, done[0], "silent", timeout + 0.2)
     actual_decel_within(rig, done[0], 2, rig.cfg.limits.a_max_m_s2)  # the belt
 
 

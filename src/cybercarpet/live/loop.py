@@ -915,7 +915,7 @@ class LiveLoop:
     def _begin_end(self, reason: str, now: float) -> None:
         self._ending = True
         self._ending_since = now
-        self.supervisor.stop()
+        self.supervisor.stop(reason)
         self._log_event(now, "stop", f"controlled stop: {reason}")
 
     def _fault(self, message: str, now: float) -> None:

@@ -360,14 +360,15 @@ class SafetySupervisor:
             self._set_mode(Mode.RUNNING, "start()")
             return self._accept("start")
 
-    def stop(self) -> OperatorResult:
+    def stop(self, reason: str = "operator stop()") -> OperatorResult:
         """Operator stop: RUNNING -> STOPPING (controlled ramp, no quick stop); ARMED ->
-        DISARMED.  Ignored (but accepted) when already stopping or stopped."""
+        DISARMED.  Ignored (but accepted) when already stopping or stopped.  ``reason`` is
+        what the stop reports (the loop passes its own, e.g. the end of ``--duration``)."""
         with self._lock:
             if self._mode is Mode.RUNNING:
-                self._begin_stop("operator stop()", _QS_NONE)
+                self._begin_stop(reason, _QS_NONE)
             elif self._mode is Mode.ARMED:
-                self._set_mode(Mode.DISARMED, "operator stop()")
+                self._set_mode(Mode.DISARMED, reason)
             return self._accept("stop")
 
     def emergency_stop(self) -> OperatorResult:
