@@ -1043,11 +1043,9 @@ class Cia402Platform:
             return pos is not None and pos[0] >= since
         return True
 
-    def _best_effort_disable(self) -> None:
-        """Zero target and disable voltage on both drives; PDO first (fast), then SDO."""
-        network = self._network
-        if network is None:
-            return
+    def _pdo_disable_both(self) -> None:
+        """Zero target and disable voltage to both drives by RPDO and a SYNC (the fast path;
+        failures are logged, never raised: this runs on the way down)."""
         for axis in self._axes:
             try:
                 self._tx_rpdo(axis, CW_DISABLE_VOLTAGE, 0)
@@ -1057,6 +1055,13 @@ class Cia402Platform:
             self.sync()
         except Exception as exc:
             logger.warning("SYNC failed: %r", exc)
+
+    def _best_effort_disable(self) -> None:
+        """Zero target and disable voltage on both drives; PDO first (fast), then SDO."""
+        network = self._network
+        if network is None:
+            return
+        self._pdo_disable_both()
         for axis in self._axes:
             try:
                 self._node(axis).sdo.download(OBJ_TARGET_VELOCITY, 0, _I32.pack(0))
@@ -1076,15 +1081,7 @@ class Cia402Platform:
             self._require_network("disable()")
             self._mode = _Mode.DISABLED
             first_error: DriveError | None = None
-            for axis in self._axes:
-                try:
-                    self._tx_rpdo(axis, CW_DISABLE_VOLTAGE, 0)
-                except Exception as exc:
-                    logger.warning("%s: RPDO disable failed: %r", axis.label, exc)
-            try:
-                self.sync()
-            except Exception as exc:
-                logger.warning("SYNC failed: %r", exc)
+            self._pdo_disable_both()
             for axis in self._axes:
                 try:
                     self._sdo_write(axis, OBJ_TARGET_VELOCITY, 0, _I32.pack(0), "target velocity")
