@@ -133,3 +133,24 @@ def test_backstepping_v2_decreases_along_the_sampled_closed_loop():
         v2 = 0.5 * (res["x"] ** 2 + res["y"] ** 2) + 0.5 * z2
         assert np.max(np.diff(v2)) <= 1e-9 * v2[0]
         assert v2[-1] < 0.05 * v2[0]
+
+
+def test_controller_from_names_matches_the_objects():
+    from cybercarpet.control.controllers import controller_from_names
+
+    assert controller_from_names("smooth") == Controller()
+    assert controller_from_names("sgn", k=2.0, deadzone=(0.05, 0.1), feedforward=False) == (
+        Controller(feedback=SignLaw(k=2.0), deadzone=DeadZone(0.05, 0.1), feedforward=None)
+    )
+    acc = controller_from_names("smooth", level="acceleration", accel_law="backstepping",
+                                K=(None, 30.0), k_w=5.0)  # fmt: skip
+    assert acc.acceleration == BacksteppingLaw(K=(20.0, 30.0))
+    assert acc.feedforward == Feedforward(k_w=5.0)
+    assert controller_from_names("none").feedback == NoControl()
+    np.testing.assert_array_equal(controller_from_names("iol-integral", k=2.0).params,
+                                  Controller(feedback=DecouplingPILaw(k=2.0)).params)  # fmt: skip
+    for bad, match in ((dict(law="pid"), "unknown law"), (dict(level="jerk"), "level"),
+                       (dict(level="acceleration", accel_law="mpc"), "acceleration law"),
+                       (dict(k=-1.0), "SmoothLaw.k")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            controller_from_names(**bad)

@@ -366,3 +366,58 @@ def singular_message(t: float, x: float, y: float, theta: float) -> str:
         "x cos(theta) + y sin(theta) = R cos(alpha) = 0 (walker on the Y_T axis or at the "
         "origin); use the sgn or smooth law, or start elsewhere"
     )
+
+
+def controller_from_names(
+    law: str = "smooth",
+    *,
+    rate_hz: float = 1000.0,
+    k: float | None = None,
+    k_i: float | None = None,
+    deadzone: tuple[float, float] | None = None,
+    feedforward: bool = True,
+    k_w: float | None = None,
+    wf_max_rad_s: float | None = None,
+    level: str = "velocity",
+    accel_law: str = "cascaded",
+    K: tuple[float | None, float | None] | None = None,
+) -> Controller:
+    """A :class:`Controller` from the names the command line and the live config use
+    (``law`` in :data:`FEEDBACK_LAWS`, ``accel_law`` in :data:`ACCELERATION_LAWS`).
+
+    A parameter left at None takes its class default (paper values); ``K`` may leave either
+    gain None.  Raises ValueError naming what is wrong.
+    """
+    if law not in FEEDBACK_LAWS:
+        raise ValueError(f"unknown law {law!r}; choose one of {', '.join(FEEDBACK_LAWS)}")
+    if level not in ("velocity", "acceleration"):
+        raise ValueError(f"level must be 'velocity' or 'acceleration', got {level!r}")
+    if law == NoControl.name:
+        return Controller(feedback=NoControl(), feedforward=None, rate_hz=rate_hz)
+    gains = {"k": k, "k_i": k_i}
+    cls = FEEDBACK_LAWS[law]
+    fields = {name for name in cls.__dataclass_fields__}  # type: ignore[attr-defined]
+    feedback = cls(**{n: v for n, v in gains.items() if v is not None and n in fields})
+    ff = None
+    if feedforward:
+        kw = {"k_w": k_w, "wf_max_rad_s": wf_max_rad_s}
+        ff = Feedforward(**{n: v for n, v in kw.items() if v is not None})
+    acceleration = None
+    if level == "acceleration":
+        if accel_law not in ACCELERATION_LAWS:
+            raise ValueError(
+                f"unknown acceleration law {accel_law!r}; choose one of "
+                f"{', '.join(ACCELERATION_LAWS)}"
+            )
+        acc_cls = ACCELERATION_LAWS[accel_law]
+        default = acc_cls().K
+        gains_k = tuple(d if g is None else g for g, d in zip(K or (None, None), default,
+                                                              strict=True))  # fmt: skip
+        acceleration = acc_cls(K=gains_k)
+    return Controller(
+        feedback=feedback,
+        deadzone=DeadZone(*deadzone) if deadzone is not None else None,
+        feedforward=ff,
+        acceleration=acceleration,
+        rate_hz=rate_hz,
+    )

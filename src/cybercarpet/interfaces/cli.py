@@ -403,40 +403,18 @@ def build_controller(args: argparse.Namespace) -> Controller:
 
     Raises :class:`UsageError` for a combination the core rejects.
     """
-    from cybercarpet.control import controllers as c
+    from cybercarpet.control.controllers import controller_from_names
 
-    if args.law == "none":
-        return c.Controller(feedback=c.NoControl(), feedforward=None, rate_hz=args.rate)
+    dz = args.deadzone
+    if dz is None:  # the law's default: on for the sgn law, as in paper 1, Fig. 3
+        dz = [0.05, 0.1] if args.law == "sgn" else False
     try:
-        feedback: c.FeedbackLaw
-        if args.law == "iol":
-            feedback = c.DecouplingLaw(k=args.k)
-        elif args.law == "iol-integral":
-            feedback = c.DecouplingPILaw(k=args.k, k_i=args.ki)
-        elif args.law == "sgn":
-            feedback = c.SignLaw(k=args.k)
-        elif args.law == "smooth":
-            feedback = c.SmoothLaw(k=args.k)
-        else:  # pragma: no cover - argparse choices
-            raise UsageError(f"--law: unknown law {args.law!r}")
-        dz_opt = args.deadzone
-        if dz_opt is None:  # the law's default
-            dz_opt = [0.05, 0.1] if args.law == "sgn" else False
-        deadzone = c.DeadZone(r_off_m=dz_opt[0], r_on_m=dz_opt[1]) if dz_opt else None
-        feedforward = (
-            c.Feedforward(k_w=args.kw, wf_max_rad_s=args.wf_max) if args.feedforward else None
-        )
-        acceleration = None
-        if args.level == "acceleration":
-            acc_cls = c.ACCELERATION_LAWS[args.accel_law]
-            acceleration = acc_cls(K=tuple(args.K))
-        return c.Controller(
-            feedback=feedback,
-            deadzone=deadzone,
-            feedforward=feedforward,
-            acceleration=acceleration,
-            rate_hz=args.rate,
-        )
+        return controller_from_names(
+            args.law, rate_hz=args.rate, k=args.k, k_i=args.ki,
+            deadzone=tuple(dz) if dz else None, feedforward=args.feedforward, k_w=args.kw,
+            wf_max_rad_s=args.wf_max, level=args.level, accel_law=args.accel_law,
+            K=tuple(args.K),
+        )  # fmt: skip
     except ValueError as e:
         raise UsageError(_one_line(e)) from None
 

@@ -63,19 +63,12 @@ import numpy as np
 
 from cybercarpet import model as _m
 from cybercarpet.control.controllers import (
-    ACCELERATION_LAWS,
     Command,
     Controller,
     ControllerState,
-    DeadZone,
-    DecouplingLaw,
-    DecouplingPILaw,
-    Feedforward,
     Measurement,
-    NoControl,
-    SignLaw,
     SingularityError,
-    SmoothLaw,
+    controller_from_names,
 )
 from cybercarpet.live.config import ControllerConfig
 from cybercarpet.live.log import (
@@ -124,39 +117,14 @@ def build_controller(cfg: ControllerConfig, rate_hz: float) -> Controller:
         ValueError: a combination the core rejects (names the key).
     """
     g = dict(cfg.gains)
-
-    def pick(*names: str) -> dict[str, float]:
-        return {n: g[n] for n in names if n in g}
-
-    if cfg.law == "none":
-        return Controller(feedback=NoControl(), feedforward=None, rate_hz=rate_hz)
-    laws: dict[str, Callable[[], Any]] = {
-        "iol": lambda: DecouplingLaw(**pick("k")),
-        "iol-integral": lambda: DecouplingPILaw(**pick("k", "k_i")),
-        "sgn": lambda: SignLaw(**pick("k")),
-        "smooth": lambda: SmoothLaw(**pick("k")),
-    }
     try:
-        feedback = laws[cfg.law]()
-        deadzone = None
-        if cfg.deadzone is not None:
-            deadzone = DeadZone(r_off_m=cfg.deadzone[0], r_on_m=cfg.deadzone[1])
-        ff_kwargs = {}
-        if "kw" in g:
-            ff_kwargs["k_w"] = g["kw"]
-        if "wf_max" in g:
-            ff_kwargs["wf_max_rad_s"] = g["wf_max"]
-        feedforward = None if cfg.feedforward is False else Feedforward(**ff_kwargs)
-        acceleration = None
-        if cfg.level == "acceleration":
-            k_acc = [g.get("K1"), g.get("K2")]
-            acc_cls = ACCELERATION_LAWS[cfg.accel_law]
-            acceleration = acc_cls() if k_acc == [None, None] else acc_cls(
-                K=tuple(k if k is not None else d for k, d in zip(k_acc, acc_cls().K,
-                                                                   strict=True)))
-        return Controller(feedback=feedback, deadzone=deadzone, feedforward=feedforward,
-                          acceleration=acceleration, rate_hz=rate_hz)
-    except (KeyError, ValueError) as exc:
+        return controller_from_names(
+            cfg.law, rate_hz=rate_hz, k=g.get("k"), k_i=g.get("k_i"), deadzone=cfg.deadzone,
+            feedforward=cfg.feedforward is not False, k_w=g.get("kw"),
+            wf_max_rad_s=g.get("wf_max"), level=cfg.level, accel_law=cfg.accel_law,
+            K=(g.get("K1"), g.get("K2")),
+        )  # fmt: skip
+    except ValueError as exc:
         raise ValueError(f"controller: {exc}") from None
 
 
