@@ -34,3 +34,20 @@ class UdpSocketOwner:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+class UdpReceiver(UdpSocketOwner):
+    """A bound UDP source (the tracker inputs): its address and its outcome counters."""
+
+    _address: tuple[str, int]
+    _stats: dict[str, int]
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound ``(host, port)`` (useful with ``port=0``)."""
+        return self._address
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters by outcome (a copy)."""
+        return dict(self._stats)

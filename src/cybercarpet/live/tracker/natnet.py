@@ -38,7 +38,7 @@ from cybercarpet.live.tracker import (
     validate_port,
 )
 from cybercarpet.live.types import TrackerSample
-from cybercarpet.live.udp import UdpSocketOwner
+from cybercarpet.live.udp import UdpReceiver, UdpSocketOwner
 
 __all__ = [
     "NAT_CONNECT",
@@ -801,7 +801,7 @@ def platform_pose_to_rigid_body(
 _MAX_UDP_PAYLOAD = 65535
 
 
-class NatNetTracker(UdpSocketOwner):
+class NatNetTracker(UdpReceiver):
     """Non-blocking NatNet frame-of-data source for one rigid body.
 
     ``stats`` keys: ``received``, ``accepted``, ``stale_seq`` (frame number not newer),
@@ -855,16 +855,6 @@ class NatNetTracker(UdpSocketOwner):
             self._send_command(build_natnet_connect(self.config.version))
         else:
             self._send_command(build_natnet_keepalive())
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound ``(host, port)`` (useful with ``port=0``)."""
-        return self._address
-
-    @property
-    def stats(self) -> dict[str, int]:
-        """Counters by outcome (a copy)."""
-        return dict(self._stats)
 
     def poll(self, now_s: float) -> TrackerSample | None:
         """Drain the socket; return the newest valid sample of the configured rigid body.

@@ -28,7 +28,7 @@ from cybercarpet.live.tracker import (
     validate_port,
 )
 from cybercarpet.live.types import TrackerSample
-from cybercarpet.live.udp import UdpSocketOwner
+from cybercarpet.live.udp import UdpReceiver, UdpSocketOwner
 
 __all__ = [
     "REASONS",
@@ -166,7 +166,7 @@ def _check_optional_positive(field: str, value: object) -> None:
         raise ValueError(f"{field} must be None or a finite number of seconds > 0, got {value!r}")
 
 
-class UdpJsonTracker(UdpSocketOwner):
+class UdpJsonTracker(UdpReceiver):
     """Non-blocking UDP JSON tracker source (see module docstring for the wire format).
 
     ``stats`` keys: ``received`` (datagrams read), ``accepted`` (valid and newer than the last
@@ -187,16 +187,6 @@ class UdpJsonTracker(UdpSocketOwner):
             self.config.host, self.config.port, recv_buffer_bytes=self.config.recv_buffer_bytes
         )
         self._address: tuple[str, int] = self._sock.getsockname()[:2]
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound ``(host, port)`` (useful with ``port=0``)."""
-        return self._address
-
-    @property
-    def stats(self) -> dict[str, int]:
-        """Counters by outcome (a copy)."""
-        return dict(self._stats)
 
     def poll(self, now_s: float) -> TrackerSample | None:
         """Drain the socket; return the newest valid sample that arrived since the last poll.
