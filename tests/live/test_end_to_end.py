@@ -58,6 +58,13 @@ TRACKER_HZ = 200.0
 #: and the tracker's latency every law lets the walker reach the 1.6 m safe radius (measured
 #: with the simulated platform).  With these the decoupling law keeps it within about 0.8 m.
 RIG_LIMITS = Limits(v_max_m_s=2.0, omega_max_rad_s=1.5, a_max_m_s2=2.5, eta_max_rad_s2=2.5)
+#: Time bounds of the rig, wider than the embedded default's (tracker stale 0.1 s, sample age
+#: 0.05 s) and than the CiA 402 test config's (drive response 0.05 s, drive watchdog 0.1 s):
+#: here the loop, both drives, the walker physics and the tracker emulator are threads of one
+#: Python process on a shared machine, where stalls of 60 ms were measured under load.  They
+#: are the bounds the fault-injection tests detect against (read from the config, not assumed).
+RIG_SAFETY = {"tracker_stale_s": 0.25, "tracker_max_age_s": 0.1}
+RIG_CAN = {"response_timeout_s": 0.15, "drive_watchdog_s": 0.3}
 
 pytestmark = [pytest.mark.usefixtures("no_leaked_threads"), pytest.mark.slow]
 
@@ -126,10 +133,13 @@ def make_rig(channel: str, make_drive: Callable[..., SimulatedCia402Drive],
 
     def factory(protocol: str = "udp", scenario: str = "square") -> Rig:
         # the embedded default (controller, safety, rate) with the rig's limits
-        cfg = dataclasses.replace(load_config(None), limits=RIG_LIMITS)
+        cfg = load_config(None)
+        cfg = dataclasses.replace(cfg, limits=RIG_LIMITS,
+                                  safety=dataclasses.replace(cfg.safety, **RIG_SAFETY))
         lim = cfg.limits
         can_config = make_config(channel, belt_quick_stop_decel_m_s2=lim.a_max_m_s2,
-                                 turntable_quick_stop_decel_rad_s2=lim.eta_max_rad_s2)
+                                 turntable_quick_stop_decel_rad_s2=lim.eta_max_rad_s2,
+                                 **RIG_CAN)
         belt = make_drive(BELT_NODE, time_constant_s=DRIVE_TAU_S)
         turntable = make_drive(TURNTABLE_NODE, time_constant_s=DRIVE_TAU_S)
         walker = get_scenario(scenario)
@@ -274,7 +284,15 @@ def test_square_over_udp_json(make_rig: Callable[..., Rig]) -> None:
     assert result.faults == []
     assert result.final_mode == "STOPPED"
     assert result.stop_reason.startswith("duration")  # the end of --duration
-    assert result.cycles > 0.95 * 16.0 * 500
+    # the loop stayed on its 500 Hz grid: every grid point of the walk was run or, after a
+    # stall of this shared machine, skipped and counted (throughput itself depends on load)
+    # (plus the final controlled stop: both axes ramp down within the deceleration limits)
+    rate, lim = rig.cfg.loop.rate_hz, rig.cfg.limits
+    grid = 16.0 * rate
+    ramp = max(lim.v_max_m_s / lim.a_max_m_s2, lim.omega_max_rad_s / lim.eta_max_rad_s2)
+    assert grid <= result.cycles + result.skipped <= grid + (ramp + 0.1) * rate, (
+        result.cycles, result.skipped)
+    assert result.cycles > 0.5 * grid
     # the walker stayed on the platform (true poses, from the physics)
     assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m
     live = result.metrics()
@@ -310,7 +328,11 @@ def test_square_over_natnet(make_rig: Callable[..., Rig]) -> None:
     result = run_walk(rig, 6.0)
     frames = drain(rig.sniffer)
     assert result.faults == [] and result.final_mode == "STOPPED"
-    assert rig.tracker.stats["accepted"] > 0.9 * 6.0 * TRACKER_HZ
+    # every frame the emulator sent while the loop ran was parsed and accepted (loopback
+    # loses none; how many were sent depends on the machine's load, not on the parser)
+    sent = sum(1 for s in rig.emulator.sent if s.t_s <= rig.walk_end_s)
+    assert sent > 0.5 * 6.0 * TRACKER_HZ
+    assert rig.tracker.stats["accepted"] >= 0.95 * sent
     assert result.counters["rejected_non_finite"] == 0
     assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m
     assert_sent_within_limits(rig, frames)

@@ -110,7 +110,7 @@ def test_tracker_silent(make_rig: Callable[..., Rig]) -> None:
 
 
 def test_tracker_nan_then_jumps(make_rig: Callable[..., Rig]) -> None:
-    """40 ms of NaN positions (shorter than the 0.1 s stale bound): rejected and counted, the
+    """40 ms of NaN positions (shorter than the rig's 0.25 s stale bound): rejected and counted, the
     walk goes on.  Then every sample jumps by 1 m: rejected as jumps; with no good sample
     for the stale bound the platform stops."""
     rig = make_rig("udp")
