@@ -16,6 +16,7 @@ Figures per rate:
 
 * controller step: ``Controller.step`` inside the loop (p50, p99), and the same step in a
   tight loop with nothing else running (the baseline: the ratio shows what contention adds);
+* supervisor step: ``SafetySupervisor.step`` in a tight loop (p50, p99), for scale;
 * cycle jitter: actual cycle start minus its deadline (p50, p99, max), against an empty
   cycle scheduled the same way in the same run (the bare cost of ``time.sleep`` scheduling
   on this machine: the ratio shows what the loop's own load adds);
@@ -154,6 +155,35 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
     }
 
 
+def bare_supervisor_time(rate_hz: float, n: int = 20_000) -> dict[str, float]:
+    """``SafetySupervisor.step`` in a tight loop (running, a fresh sample every cycle)."""
+    from cybercarpet.live.config import load_config
+    from cybercarpet.live.safety import Mode, SafetySupervisor
+    from cybercarpet.live.types import PlatformState, TrackerSample
+
+    cfg = dataclasses.replace(load_config(None).safety_config(), dt_s=1.0 / rate_hz)
+    sup = SafetySupervisor(cfg)
+    ok = PlatformState(stamp_s=0.0, theta_rad=0.0, v_m_s=0.0, omega_rad_s=0.0)
+    now = 1.0
+
+    def sample(k: int) -> TrackerSample:
+        return TrackerSample(now, now, k, 0.1, 0.0, 0.0)
+
+    sup.step(0.0, 0.0, sample(0), ok, now)
+    if not (sup.arm() and sup.start()):
+        raise RuntimeError("the supervisor did not arm")
+    times = np.empty(n)
+    for i in range(n):
+        now += cfg.dt_s
+        smp = sample(i + 1)
+        t = time.perf_counter()
+        out = sup.step(0.3, 0.1, smp, ok, now)
+        times[i] = time.perf_counter() - t
+    if out.mode is not Mode.RUNNING:
+        raise RuntimeError(f"the supervisor left RUNNING: {out.mode}")
+    return {"p50": _pct(times, 50), "p99": _pct(times, 99)}
+
+
 def _us(x: float) -> str:
     return f"{x * 1e6:8.0f}"
 
@@ -174,6 +204,8 @@ def report(results: list[dict[str, Any]]) -> str:
             f"  controller step in loop     {_us(r['step_s']['p50'])}  {_us(r['step_s']['p99'])}",
             f"  controller step, bare       {_us(s['p50'])}  {_us(s['p99'])}"
             f"      ratio p50 {r['step_s']['p50'] / s['p50']:.2f}",
+            f"  supervisor step, bare       {_us(r['bare_supervisor_s']['p50'])}  "
+            f"{_us(r['bare_supervisor_s']['p99'])}",
             f"  cycle jitter (start-dline)  {_us(j['p50'])}  {_us(j['p99'])}  {_us(j['max'])}",
             f"  empty-cycle jitter baseline {_us(b['p50'])}  {_us(b['p99'])}  {_us(b['max'])}"
             f"      ratio p50 {j['p50'] / b['p50']:.2f}, p99 {j['p99'] / b['p99']:.2f}"
@@ -208,10 +240,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rate:g} Hz: empty-cycle baseline {base_s:g} s ...", file=sys.stderr)
         baseline = baseline_jitter(rate, base_s)
         bare = bare_step_time(rate)
+        bare_sup = bare_supervisor_time(rate)
         print(f"{rate:g} Hz: loop on the rig {args.seconds:g} s ...", file=sys.stderr)
         r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}")
         r["baseline_jitter_s"] = baseline
         r["bare_step_s"] = bare
+        r["bare_supervisor_s"] = bare_sup
         results.append(r)
     text = report(results)
     print(text)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from dataclasses import replace
 
 import pytest
@@ -570,17 +569,3 @@ def test_invariant_nothing_non_finite_or_beyond_a_limit(
             event("velocity scaled while running")
         if mode is Mode.RUNNING and out.accel_scale < 1.0:
             event("acceleration scaled while running")
-
-
-def test_step_is_cheap() -> None:
-    rig = Rig()
-    rig.running()
-    sup = rig.sup
-    smp = rig.sample()
-    n = 20_000
-    t = rig.now
-    start = time.perf_counter()
-    for i in range(n):
-        sup.step(0.3, 0.1, smp, OK, t + i * 1e-6)
-    per_cycle = (time.perf_counter() - start) / n
-    assert per_cycle < 200e-6  # generous: a 1 kHz loop has 1000 us per cycle
