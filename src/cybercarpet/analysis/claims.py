@@ -26,7 +26,7 @@ from cybercarpet.control import (
     SmoothLaw,
 )
 from cybercarpet.scenarios import get_scenario
-from cybercarpet.simulation import SimulationResult, Start, simulate
+from cybercarpet.simulation import SimulationResult, Start, simulate, simulate_batch
 
 STRAIGHT_S = 10.0  # duration of the straight-line figures (paper 1, Figs. 3-6)
 LONG_S = 60.0  # for the asymptotic claims
@@ -193,13 +193,17 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
     flips = np.flatnonzero(np.diff(np.sign(f5l["omega_fb"])) != 0)
     flips = flips[f5l["t"][flips] > 5.0]
     t_slide = float(f5l["t"][flips[0]]) if len(flips) else float("nan")
+    # the same 60 s at finer sampling: is the residual R a property of the law or of the ZOH?
+    r60_fine = {rate: float(simulate_batch(STRAIGHT, _ctl(rate), duration_s=LONG_S)
+                            .final_radius[0]) for rate in (5_000.0, 20_000.0)}
+    fine = ", ".join(f"{r:.4f} m at {rate / 1000:g} kHz" for rate, r in r60_fine.items())
     add("1", "Fig. 5", "With the smooth law (10)-(11) a zero final position error is obtained "
         "(no dead-zone offset).",
         "R falls well below the dead-zone law's final error: R(60 s) < R(10 s) / 3 and < 0.05 m",
         f"R = {r10:.4f} m at 10 s, {r60:.4f} m at 60 s. Beyond the paper: from t = "
         f"{t_slide:.1f} s the walker sits on the switching line cos(alpha) = 0 and R stays at "
-        f"{r60:.4f} m with omega_fb chattering by +-{abs(f5l['omega_fb'][-1]):.3f} rad/s "
-        "(the same at 5 and 20 kHz, so a property of the law, not of the sampling)",
+        f"{r60:.4f} m with omega_fb chattering by +-{abs(f5l['omega_fb'][-1]):.3f} rad/s; "
+        f"R at 60 s sampled faster: {fine}",
         r60 < r10 / 3 and r60 < 0.05)
 
     def total_variation(res, name):
