@@ -154,3 +154,55 @@ def test_controller_from_names_matches_the_objects():
                        (dict(k=-1.0), "SmoothLaw.k")):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             controller_from_names(**bad)
+
+
+# ---------------------------------------------------------------- irregular sampling
+# The live loop steps the controller on the arrival time of each tracker sample: a sample may
+# be used in several cycles (same time) and a stalled loop sees a long interval.  The
+# observer's estimate obeys V_hat' = k_w (V_w - V_hat) (paper 1, after eq. (15)), so for a
+# walker at constant velocity V_w on a translating belt (omega = 0: the observer's platform
+# term is then exact) it must be V_w (1 - exp(-k_w (t_n - t_1))) whatever the intervals.
+gaps = st.lists(
+    st.one_of(st.just(0.0), st.floats(1e-4, 0.2, allow_nan=False)), min_size=2, max_size=60
+)
+
+
+@given(gaps=gaps, vw=st.tuples(st.floats(-2, 2), st.floats(-2, 2)), v=st.floats(-2, 2),
+       theta=st.floats(-math.pi, math.pi))
+def test_observer_is_exact_for_any_sampling_intervals(gaps, vw, v, theta):
+    k_w = 10.0
+    ctl = Controller(feedback=SmoothLaw(), feedforward=Feedforward(k_w=k_w), rate_hz=500.0)
+    state = ctl.initial_state()
+    t = 1.0 + np.concatenate([[0.0], np.cumsum(gaps)])
+    # walker position on the platform: own velocity minus the belt's, eq. (3) with omega = 0
+    ux, uy = vw[0] - v * math.cos(theta), vw[1] - v * math.sin(theta)
+    for tk in t:
+        meas = Measurement(float(tk), 0.3 + ux * (tk - 1.0), -0.2 + uy * (tk - 1.0), theta, v, 0.0)
+        cmd, state = ctl.step(state, meas)
+    gain = 1.0 - math.exp(-k_w * (t[-1] - t[0]))
+    assert cmd.vw_hat_x == pytest.approx(vw[0] * gain, abs=1e-9)
+    assert cmd.vw_hat_y == pytest.approx(vw[1] * gain, abs=1e-9)
+    assert state.prev_t_s == t[-1]
+
+
+def test_a_measurement_whose_time_does_not_advance_changes_no_state():
+    ctl = Controller(feedback=DecouplingPILaw(), feedforward=Feedforward(), rate_hz=500.0)
+    state = ctl.initial_state()
+    _, state = ctl.step(state, Measurement(0.0, 1.0, 0.5, 0.0))
+    _, state = ctl.step(state, Measurement(0.002, 1.01, 0.5, 0.0))
+    for t in (0.002, 0.001, math.nan, math.inf):  # the same sample again, earlier, broken
+        _, again = ctl.step(state, Measurement(t, 1.01, 0.5, 0.0))
+        assert again == state
+
+
+def test_integral_action_integrates_over_the_measurement_intervals():
+    """The first sample counts for one period, each later one for the interval since the
+    previous measurement (rectangle rule)."""
+    ctl = Controller(feedback=DecouplingPILaw(), feedforward=None, rate_hz=100.0)
+    state = ctl.initial_state()
+    samples = [(0.0, 1.0), (0.01, 1.1), (0.01, 1.1), (0.05, 1.2), (0.06, 1.3)]
+    for t, x in samples:
+        _, state = ctl.step(state, Measurement(t, x, 0.5, 0.0))
+    expected = 0.01 * 1.0 + 0.01 * 1.1 + 0.04 * 1.2 + 0.01 * 1.3
+    assert state.int_x_m_s == pytest.approx(expected, rel=1e-12)
+    assert state.int_y_m_s == pytest.approx(0.5 * 0.07, rel=1e-12)

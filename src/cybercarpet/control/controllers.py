@@ -193,7 +193,10 @@ ACCELERATION_LAWS: dict[str, type] = {c.name: c for c in (CascadedLaw, Backstepp
 
 class Measurement(NamedTuple):
     """What the controller sees at one sample: tracker position, encoder angle, drive
-    velocities (a named tuple, cheap to build at 1 kHz)."""
+    velocities (a named tuple, cheap to build at 1 kHz).  ``t_s`` is the time of the position
+    measurement: the observer and the integral action advance by the interval between
+    successive ``t_s`` and not at all when it does not grow (see
+    :mod:`cybercarpet.control.step`)."""
 
     t_s: float
     x_m: float
@@ -239,6 +242,7 @@ class ControllerState(NamedTuple):
     deadzone_on: float = 0.0  # dead-zone switch, Sect. 3.2.1 (1.0: feedback acting)
     int_x_m_s: float = 0.0  # integrals of x and y (decoupling law with integral action)
     int_y_m_s: float = 0.0
+    prev_t_s: float = 0.0  # time of the previous measurement (the interval of the observer)
 
     @property
     def vw_hat(self) -> tuple[float, float]:

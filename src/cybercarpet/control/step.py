@@ -4,6 +4,15 @@ Sample instants (one place for this rule): the command computed at ``t_k`` uses 
 measurement taken at ``t_k`` and is held (zero-order hold) over ``[t_k, t_{k+1})``.  At
 velocity level the command is ``(v, omega)``; at acceleration level it is ``(a, eta)``.
 
+The controller's discrete-time parts, the observer (14)-(15) and the integral action, advance
+by the interval between measurement times, ``h_k = t_k - t_{k-1}``: the period ``T`` in the
+simulator; in the live loop, where ``t_k`` is the time the tracker sample arrived, whatever
+really passed.  A measurement whose time does not advance (the same tracker sample used again
+by a loop that runs faster than the tracker, or a time that is not finite) leaves them as they
+are; a longer interval (a loop that skipped cycles) is one interval of that length.  Without
+this, a reused sample would read as a walker standing still while the platform moves, and a
+stall of ``n`` periods as a walker ``n`` times faster than she is.
+
 The kernel works on flat float arrays whose layouts are fixed here:
 
 * ``p`` parameters (``P_*``), packed once by :class:`cybercarpet.control.Controller`;
@@ -45,8 +54,8 @@ ACC_CASCADED, ACC_BACKSTEPPING = 0, 1
 N_PARAMS = 16
 
 # controller state layout (the fields of controllers.ControllerState, in this order)
-C_INIT, C_PX, C_PY, C_PTH, C_PV, C_PW, C_VHX, C_VHY, C_DZON, C_IX, C_IY = range(11)
-N_CSTATE = 11
+C_INIT, C_PX, C_PY, C_PTH, C_PV, C_PW, C_VHX, C_VHY, C_DZON, C_IX, C_IY, C_PT = range(12)
+N_CSTATE = 12
 
 # measurement layout
 M_T, M_X, M_Y, M_TH, M_V, M_W = range(6)
@@ -79,21 +88,33 @@ def controller_step(p, c, m, out):
     th = m[M_TH]
     vm = m[M_V]
     wm = m[M_W]
-    dt = p[P_DT]
+    t = m[M_T]
     level = int(p[P_LEVEL])
     law = int(p[P_LAW])
     for i in range(N_OUT):
         out[i] = 0.0
 
-    # --- observer, eqs. (14)-(15) ------------------------------------------------------
-    if c[C_INIT] == 0.0:
+    # --- the interval h since the last measurement (module doc) -------------------------
+    first = c[C_INIT] == 0.0
+    if first:
         c[C_INIT] = 1.0
         c[C_VHX] = 0.0
         c[C_VHY] = 0.0
         c[C_DZON] = 0.0
         c[C_IX] = 0.0
         c[C_IY] = 0.0
+        h = p[P_DT]  # the first sample counts for one period in the integral action
+        advance = True
     else:
+        h = t - c[C_PT]
+        advance = h > 0.0 and h < math.inf
+        if not advance:
+            h = 0.0  # nothing advances: same (or earlier, or non-finite) time
+        elif abs(h - p[P_DT]) <= 1e-9 * p[P_DT]:
+            h = p[P_DT]  # the nominal period, up to the rounding of t = k T
+    # --- observer, eqs. (14)-(15) ------------------------------------------------------
+    if advance and not first:
+        beta = p[P_BETA] if h == p[P_DT] else math.exp(-p[P_KW] * h)
         if level == LEVEL_ACCELERATION:
             v_bar = 0.5 * (c[C_PV] + vm)
             w_bar = 0.5 * (c[C_PW] + wm)
@@ -101,14 +122,16 @@ def controller_step(p, c, m, out):
             v_bar = vm
             w_bar = wm
         c[C_VHX], c[C_VHY] = observer_update(
-            c[C_PX], c[C_PY], c[C_PTH], x, y, th, v_bar, w_bar, dt, p[P_BETA],
-            c[C_VHX], c[C_VHY],
+            c[C_PX], c[C_PY], c[C_PTH], x, y, th, v_bar, w_bar, h, beta, c[C_VHX], c[C_VHY],
         )  # fmt: skip
-    c[C_PX] = x
-    c[C_PY] = y
-    c[C_PTH] = th
-    c[C_PV] = vm
-    c[C_PW] = wm
+    if advance:
+        c[C_PX] = x
+        c[C_PY] = y
+        c[C_PTH] = th
+        c[C_PV] = vm
+        c[C_PW] = wm
+        if math.isfinite(t):
+            c[C_PT] = t
     vhx = c[C_VHX]
     vhy = c[C_VHY]
     out[O_VHX] = vhx
@@ -141,8 +164,8 @@ def controller_step(p, c, m, out):
             vfb, wfb, ok = decoupling_pi_law(x, y, th, k, p[P_KI], c[C_IX], c[C_IY], p[P_TOL])
             if not ok:
                 return STATUS_SINGULAR
-            c[C_IX] += dt * x
-            c[C_IY] += dt * y
+            c[C_IX] += h * x
+            c[C_IY] += h * y
         elif law == LAW_SGN:
             vfb, wfb = sign_law(x, y, th, k)
         else:
@@ -199,9 +222,14 @@ def _as_tuple11(a):
     return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10])
 
 
+@kernel
+def _as_tuple12(a):
+    return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10], a[11])
+
+
 @loop_kernel
 def step_tuples(p, c, m):
-    """:func:`controller_step` on plain tuples: state ``c`` (11 floats) and measurement
+    """:func:`controller_step` on plain tuples: state ``c`` (12 floats) and measurement
     ``m`` (6 floats) in, ``(status, new_state, outputs)`` out as tuples of floats.  This is
     the live loop's call: one dispatch and no array crosses the Python boundary."""
     cc = np.empty(N_CSTATE)
@@ -212,4 +240,4 @@ def step_tuples(p, c, m):
         mm[i] = m[i]
     out = np.empty(N_OUT)
     status = controller_step(p, cc, mm, out)
-    return status, _as_tuple11(cc), _as_tuple11(out)
+    return status, _as_tuple12(cc), _as_tuple11(out)

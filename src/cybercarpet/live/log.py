@@ -92,6 +92,8 @@ CHANNELS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
         "x_m": (_NUM, "walker x on the platform (absolute frame X0), m"),
         "y_m": (_NUM, "walker y on the platform (absolute frame Y0), m"),
         "theta_w_rad": (_NUM, "walker heading on the platform, rad"),
+        "measured_s": (_NUM, "time of the measurement the controller was stepped on (the "
+                       "arrival of the tracker sample of x_m, y_m), s"),
         "virtual_x_m": (_NUM, "walker x in the virtual world, m"),
         "virtual_y_m": (_NUM, "walker y in the virtual world, m"),
         "virtual_heading_rad": (_NUM, "walker heading in the virtual world, rad"),

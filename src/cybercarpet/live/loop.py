@@ -20,8 +20,9 @@ At the start ``t_k`` of cycle ``k``:
 2. **tracker**: the newest new walker pose is polled (``tracker.poll(t_k)``);
 3. **drives**: the platform state ``theta, v, omega`` is read (``platform.read_state(t_k)``);
 4. **controller**: :meth:`Controller.step` -- the very object and step the simulator uses --
-   on ``Measurement(t_k, x, y, theta, v, omega)``, where ``(x, y)`` is the newest tracker
-   sample *the supervisor has accepted* (in an earlier cycle).  A sample therefore reaches
+   on ``Measurement(t_s, x, y, theta, v, omega)``, where ``(x, y)`` is the newest tracker
+   sample *the supervisor has accepted* (in an earlier cycle) and ``t_s`` its arrival time
+   (the observer advances by the time between samples, not by cycles).  A sample therefore reaches
    the controller one cycle after it arrives: the supervisor judges it in its arrival cycle,
    and a rejected sample (NaN, jump, late, ...) never enters the controller's state or a
    command.  The controller is stepped only when every measurement is finite;
@@ -466,14 +467,16 @@ class _LogThread:
 
 
 def _write_cycle(log: LogWriter, now: float, sample: TrackerSample | None, out: SafetyOutput,
-                 state: PlatformState, v_cmd: float, w_cmd: float, stepped: bool, x: float,
-                 y: float, tw: float, derived: tuple[float, ...]) -> None:
-    """One cycle on the log channels (docs/logs.md)."""
+                 state: PlatformState, v_cmd: float, w_cmd: float, measured_s: float,
+                 x: float, y: float, tw: float, derived: tuple[float, ...]) -> None:
+    """One cycle on the log channels (docs/logs.md); ``measured_s`` is the time of the
+    measurement the controller was stepped on, NaN if it was not stepped."""
     walker: dict[str, float] = {"theta_w_rad": tw, "virtual_x_m": derived[0],
                                 "virtual_y_m": derived[1], "virtual_heading_rad": derived[2]}
-    if stepped:  # x_m/y_m present <=> the controller was stepped on them (replay rule)
-        walker["x_m"] = x
+    if measured_s == measured_s:  # x_m/y_m present <=> the controller was stepped on them
+        walker["x_m"] = x  # (the replay rule)
         walker["y_m"] = y
+        walker["measured_s"] = measured_s
     cw = math.cos(tw)
     sw = math.sin(tw)
     ax_w, ay_w = derived[13], derived[14]
@@ -747,7 +750,9 @@ class LiveLoop:
         cmd: Command | None = None
         stamp = _NAN
         if acc is not None and self._controller_ok:
-            meas = Measurement(now, acc.x_m, acc.y_m, state.theta_rad, state.v_m_s,
+            # the measurement time is the sample's arrival: the observer advances by the
+            # time between samples, not by cycles (cybercarpet.control.step)
+            meas = Measurement(acc.received_s, acc.x_m, acc.y_m, state.theta_rad, state.v_m_s,
                                state.omega_rad_s)
             if (math.isfinite(meas.x_m) and math.isfinite(meas.y_m)
                     and math.isfinite(meas.theta_rad) and math.isfinite(meas.v_m_s)
@@ -800,7 +805,8 @@ class LiveLoop:
                             acc_xw_m_s2=derived[13], acc_yw_m_s2=derived[14])
         # 9. log
         if self._logq is not None:
-            self._log_cycle(now, sample, out, state, v_cmd, w_cmd, cmd is not None, x, y, tw,
+            self._log_cycle(now, sample, out, state, v_cmd, w_cmd,
+                            _NAN if cmd is None or acc is None else acc.received_s, x, y, tw,
                             derived)
         self._last_out = out
         self._auto_start(out, now)
@@ -822,13 +828,13 @@ class LiveLoop:
             p.sync()
 
     def _log_cycle(self, now: float, sample: TrackerSample | None, out: SafetyOutput,
-                   state: PlatformState, v_cmd: float, w_cmd: float, stepped: bool,
+                   state: PlatformState, v_cmd: float, w_cmd: float, measured_s: float,
                    x: float, y: float, tw: float, derived: tuple[float, ...]) -> None:
         assert self._logq is not None
         events = self.supervisor.drain_events()
         if events:
             self._logq.put(("events", events))
-        self._logq.put(("cycle", now, sample, out, state, v_cmd, w_cmd, stepped, x, y, tw,
+        self._logq.put(("cycle", now, sample, out, state, v_cmd, w_cmd, measured_s, x, y, tw,
                         derived))
 
     def _log_event(self, t_s: float, kind: str, message: str) -> None:

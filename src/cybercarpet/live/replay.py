@@ -129,7 +129,8 @@ def replay_log(path: str | os.PathLike[str]) -> ReplayResult:
         y = w.get("y_m", nan)
         cmd = None
         if "x_m" in w and "y_m" in w:
-            meas = Measurement(t, x, y, theta, p.get("v_m_s", nan), p.get("omega_rad_s", nan))
+            meas = Measurement(w.get("measured_s", t), x, y, theta, p.get("v_m_s", nan),
+                               p.get("omega_rad_s", nan))
             try:
                 cmd, cstate = controller.step(cstate, meas)
             except SingularityError:
