@@ -183,6 +183,30 @@ def walker_radius(rig: Rig) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- checks
+def walk_summary(rig: Rig, result: LoopResult) -> str:
+    """What happened, second by second, for the message of a failed assertion: a run in
+    real time cannot be replayed to see why it went wrong."""
+    sent = rig.emulator.sent
+    t_true = np.array([s.t_s for s in sent]) - rig.emulator.t0_s
+    r_true = np.hypot([s.x_m for s in sent], [s.y_m for s in sent])
+    d = result.data
+    t = d["t"]
+    vhat = np.hypot(d["vw_hat_x"], d["vw_hat_y"])
+    lines = [f"stop: {result.stop_reason!r}; cycles {result.cycles}, skipped {result.skipped}, "
+             f"overruns {result.overruns}; counters {result.counters}",
+             "  s  max R true  max R loop  max|v|  max|omega|  max|v_ff|  max|V_hat|"]
+    for a in range(int(math.ceil(max(t[-1] if len(t) else 0.0, 1.0)))):
+        m = (t >= a) & (t < a + 1)
+        mt = (t_true >= a) & (t_true < a + 1)
+        if not m.any():
+            continue
+        rt = r_true[mt].max() if mt.any() else math.nan
+        lines.append(f"{a:3d}  {rt:10.3f}  {np.hypot(d['x'][m], d['y'][m]).max():10.3f}  "
+                     f"{np.abs(d['v'][m]).max():6.2f}  {np.abs(d['omega'][m]).max():10.2f}  "
+                     f"{np.abs(d['v_ff'][m]).max():9.2f}  {vhat[m].max():10.2f}")
+    return "\n".join(lines)
+
+
 def rpdo_targets(frames: list[can.Message], can_config: Cia402Config
                  ) -> dict[str, list[tuple[int, float]]]:
     """Every RPDO1 the loop sent, per axis: (controlword, target in SI)."""
@@ -281,9 +305,10 @@ def test_square_over_udp_json(make_rig: Callable[..., Rig]) -> None:
     rig = make_rig("udp")
     result = run_walk(rig, 16.0)
     frames = drain(rig.sniffer)
-    assert result.faults == []
-    assert result.final_mode == "STOPPED"
-    assert result.stop_reason.startswith("duration")  # the end of --duration
+    why = walk_summary(rig, result)  # shown if an assertion fails (a real-time run)
+    assert result.faults == [], why
+    assert result.final_mode == "STOPPED", why
+    assert result.stop_reason.startswith("duration"), why  # the end of --duration
     # the loop stayed on its 500 Hz grid: every grid point of the walk was run or, after a
     # stall of this shared machine, skipped and counted (throughput itself depends on load)
     # (plus the final controlled stop: both axes ramp down within the deceleration limits)
@@ -294,7 +319,7 @@ def test_square_over_udp_json(make_rig: Callable[..., Rig]) -> None:
         result.cycles, result.skipped)
     assert result.cycles > 0.5 * grid
     # the walker stayed on the platform (true poses, from the physics)
-    assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m
+    assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m, why
     live = result.metrics()
     assert live["left_platform"] is False
     assert result.counters["walker_beyond_safe_radius"] == 0
