@@ -96,7 +96,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
     from cybercarpet.live.loop import LiveLoop, build_controller, log_metadata
-    from cybercarpet.live.safety import SafetySupervisor
+    from cybercarpet.live.safety import Mode, SafetySupervisor
     from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
     from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
     from cybercarpet.live.types import Limits
@@ -121,12 +121,19 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
             SimulatedCia402Drive(channel, 2, time_constant_s=0.01) as turntable:
         tracker = UdpJsonTracker(UdpJsonTrackerConfig(host="127.0.0.1", port=0))
         emulator = TrackerEmulator(walker, drive_source(belt, turntable, can_cfg),
-                                   tracker.address[1], start=DEFAULT_SIM_START, rate_hz=200.0)
+                                   tracker.address[1], start=DEFAULT_SIM_START, rate_hz=200.0,
+                                   walk_on_start=False)
         log = LogWriter(Path(tmp) / "bench.mcap", metadata=log_metadata(
             cfg.controller, controller, cfg.platform.radius_m, walker.name, "benchmark"))
         vr = VrPublisher(VrOutConfig(json_port=9))  # discard port: nothing listens
+
+        def begin_walk(lp: LiveLoop, _k: int, _start: float) -> None:
+            if lp.supervisor.mode is Mode.RUNNING:  # the walker waits for the platform
+                emulator.begin_walk()
+
         loop = LiveLoop(controller, SafetySupervisor(safety), tracker,
-                        Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name)
+                        Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name,
+                        on_cycle=begin_walk)
         loop.warm_up()
         emulator.start()
         try:

@@ -38,7 +38,7 @@ from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
 from cybercarpet.live.log import LogWriter, read_log
 from cybercarpet.live.loop import LiveLoop, LoopResult, build_controller, log_metadata
 from cybercarpet.live.replay import replay_log
-from cybercarpet.live.safety import SafetySupervisor
+from cybercarpet.live.safety import Mode, SafetySupervisor
 from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
 from cybercarpet.live.tracker.natnet import NatNetConfig, NatNetTracker
 from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
@@ -152,7 +152,8 @@ def make_rig(channel: str, make_drive: Callable[..., SimulatedCia402Drive],
         emulator = TrackerEmulator(walker, drive_source(belt, turntable, can_config),
                                    tracker.address[1], protocol=protocol,
                                    start=DEFAULT_SIM_START, rate_hz=TRACKER_HZ,
-                                   rigid_body_id=3, natnet_config=natnet)
+                                   rigid_body_id=3, natnet_config=natnet,
+                                   walk_on_start=False)
         rig = Rig(cfg, can_config, belt, turntable, sniffer, tracker, emulator, VrReceiver(),
                   tmp_path / f"{protocol}-{len(rigs)}.mcap", walker)
         rigs.append(rig)
@@ -167,7 +168,19 @@ def make_rig(channel: str, make_drive: Callable[..., SimulatedCia402Drive],
 
 
 def run_walk(rig: Rig, duration_s: float, **loop_kwargs: Any) -> LoopResult:
-    loop = rig.make_loop(**loop_kwargs)
+    """Run the loop for ``duration_s``; the walker stands (her pose is sent) until the loop
+    controls the platform, then walks: the loop's start-up (SDO configuration of the drives)
+    takes a variable time on a loaded machine, and walking meanwhile has taken her off the
+    platform before the first cycle."""
+    hook = loop_kwargs.pop("on_cycle", None)
+
+    def on_cycle(loop: LiveLoop, k: int, start: float) -> None:
+        if loop.supervisor.mode is Mode.RUNNING:
+            rig.emulator.begin_walk()
+        if hook is not None:
+            hook(loop, k, start)
+
+    loop = rig.make_loop(on_cycle=on_cycle, **loop_kwargs)
     loop.warm_up()
     rig.emulator.start()
     result = loop.run(duration_s)

@@ -311,6 +311,11 @@ class TrackerEmulator:
     ``"jump"`` (x offset by ``jump_m``), ``None`` to clear.  ``sent`` records what was sent,
     ``platform_trace`` the platform states read.
     Use as a context manager or call :meth:`start`/:meth:`stop`.
+
+    The walk (the scenario's clock) begins with the thread, or, with ``walk_on_start=False``,
+    at :meth:`begin_walk`: until then the walker stands at the start pose and her pose is
+    sent all the same (a loop needs samples to start, and a test can start the walk once the
+    loop controls the platform).  ``t0_s`` is the monotonic time at which the walk began.
     """
 
     def __init__(self, walker: Walker, platform_source: Callable[[], tuple[float, float,
@@ -318,7 +323,7 @@ class TrackerEmulator:
                  port: int, *, host: str = "127.0.0.1", protocol: str = "udp",
                  start: Start | None = None, rate_hz: float = 200.0,
                  physics_hz: float = 1000.0, rigid_body_id: int = 1,
-                 natnet_config=None, jump_m: float = 1.0) -> None:
+                 natnet_config=None, jump_m: float = 1.0, walk_on_start: bool = True) -> None:
         if protocol not in ("udp", "natnet"):
             raise ValueError(f"protocol must be 'udp' or 'natnet', got {protocol!r}")
         if not (math.isfinite(rate_hz) and 0 < rate_hz <= 10_000):
@@ -348,6 +353,9 @@ class TrackerEmulator:
         self.error: BaseException | None = None
         self._fault: str | None = None
         self._stop = threading.Event()
+        self._walk = threading.Event()
+        if walk_on_start:
+            self._walk.set()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
 
@@ -363,6 +371,10 @@ class TrackerEmulator:
             raise ValueError(f"fault must be None, 'silent', 'nan' or 'jump', got {kind!r}")
         with self._lock:
             self._fault = kind
+
+    def begin_walk(self) -> None:
+        """Start the walk now (no effect once it has begun)."""
+        self._walk.set()
 
     def start(self) -> None:
         if self._thread is not None:
@@ -402,15 +414,17 @@ class TrackerEmulator:
         from cybercarpet.live.tracker.natnet import platform_pose_to_rigid_body
 
         plant = Plant(self.walker, self.start_pose)
-        t0 = time.monotonic()
-        self.t0_s = t0
-        last = t0
-        next_send = t0
+        t0 = math.nan  # the walk's time origin, once it has begun
+        last = math.nan
+        next_send = time.monotonic()
         seq = 0
         ready.set()
         while not self._stop.is_set():
             now = time.monotonic()
-            if now > last:
+            if t0 != t0 and self._walk.is_set():
+                t0 = last = now
+                self.t0_s = t0
+            if now > last:  # False before the walk (NaN)
                 plant.advance(last - t0, now - t0)  # velocities held since the last tick
                 last = now
             theta, v, omega = self.platform_source()
