@@ -280,12 +280,23 @@ def evaluate(runs: Runs) -> list[ClaimResult]:
         f"R = {iol.radius[-1]:.5f} m",
         abs(sgn.radius[-1] - 1) < 1e-3 and abs(iol.radius[-1] - 1) < 1e-3)
     pi = runs.get("iol_pi")
+    # beyond the paper: R -> 0 takes the decoupling law to its singularity at the origin
+    r_cos = np.abs(pi["x"] * np.cos(pi["theta"]) + pi["y"] * np.sin(pi["theta"]))
+    i_near = int(np.argmin(r_cos))
+    near = [Start(x_m=OFF_AXIS.x_m + d, y_m=OFF_AXIS.y_m) for d in np.linspace(-0.01, 0.01, 21)]
+    spread = simulate_batch(STRAIGHT, _ctl(runs.rate_hz, feedback=DecouplingPILaw(),
+                                           feedforward=None), near, duration_s=LONG_S)
+    n_out = int(np.count_nonzero(spread.max_radius > 2.5))
     add("1", "Sect. 3.3", "An integral action eliminates the steady-state error of a walker at "
         "constant velocity, at the price of a poor transient with output overshoot.",
         "final R << V/k (< 0.05 m at 60 s) and the path overshoots: max R exceeds both the "
         "start radius and the P-only steady state V/k = 1 m",
         f"final R = {pi.radius[-1]:.4f} m; max R = {pi.radius.max():.3f} m (start "
-        f"{pi.radius[0]:.3f} m)",
+        f"{pi.radius[0]:.3f} m). Beyond the paper: as R -> 0 the decoupling law meets its "
+        f"singularity at the origin, min |R cos(alpha)| = {r_cos[i_near]:.1e} m at t = "
+        f"{pi['t'][i_near]:.1f} s with peak |omega| = {np.abs(pi['omega']).max():.0f} rad/s; "
+        f"of {len(near)} starts within 1 cm of ({OFF_AXIS.x_m:g}, {OFF_AXIS.y_m:g}) m, "
+        f"{n_out} leave the 2.5 m platform within {LONG_S:g} s",
         pi.radius[-1] < 0.05 and pi.radius.max() > max(1.0, pi.radius[0]))
     for key, law, eq in (("still_sgn", "sgn (6)-(7)", "(8)"),
                          ("still_smooth", "smooth (10)-(11)", "(12)"),
