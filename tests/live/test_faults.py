@@ -87,15 +87,26 @@ def ramp_time(rig: Rig) -> float:
 
 def actual_decel_within(rig: Rig, after_s: float, axis: int, limit: float) -> None:
     """The drive's actual velocity (read by the physics) changes no faster than ``limit``
-    after ``after_s``, measured over 50 ms windows with 20 % slack: the simulated drive
-    integrates on its own thread's ticks, which a loaded machine delays by several ms (the
-    velocity then moves in one larger step)."""
-    window = 0.05
+    after ``after_s``:
+
+    * over 0.2 s windows, with 20 % slack: the simulated drive integrates on its own thread's
+      ticks, which a loaded machine delays (20 ms measured; the velocity then catches up in
+      one larger step), and a window must hold such a step within the slack;
+    * and it takes at least ``|v0| / limit`` to reach zero, less a 20 ms stall allowance:
+      this is what catches an axis that stops at once from a small velocity (a turntable at
+      0.1 rad/s, whose whole stop fits inside one window).
+    """
+    window = 0.2
+    stall = 0.02
     tr = np.array([row for row in rig.emulator.platform_trace if row[0] >= after_s])
     t, vel = tr[:, 0], tr[:, axis]
     grid = np.arange(t[0], t[-1], window)
     rate = np.abs(np.diff(np.interp(grid, t, vel))) / window
     assert rate.max() <= 1.2 * limit, (rate.max(), limit)
+    still = np.flatnonzero(np.abs(vel) < 1e-6)
+    assert len(still), "the axis never stopped"
+    t_stop = t[still[0]] - after_s
+    assert t_stop >= abs(vel[0]) / limit - stall, (t_stop, abs(vel[0]), limit)
 
 
 def test_tracker_silent(make_rig: Callable[..., Rig]) -> None:
