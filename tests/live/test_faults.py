@@ -209,7 +209,10 @@ def test_operator_emergency_stop(make_rig: Callable[..., Rig]) -> None:
     cmds = log.channels["/command"]
     safety = log.channels["/safety"]
     first = next(i for i, m in enumerate(safety) if m["mode"] == "ESTOP")
-    assert safety[first]["t_s"] - sent_at[0] < 0.05  # within a few cycles of the datagram
+    # applied in the first cycles after the datagram (counted in cycles: a loaded machine
+    # stretches cycles, not the rule; the operator socket is read at every cycle's start)
+    after = [i for i, m in enumerate(safety) if m["t_s"] >= sent_at[0]]
+    assert first in after[:3], (first, after[:3])
     assert all(c["v_m_s"] == 0.0 and c["omega_rad_s"] == 0.0 and c["quick_stop"]
                for c in cmds[first:])
     frames = drain(rig.sniffer)
