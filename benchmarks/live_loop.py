@@ -99,12 +99,10 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
     from cybercarpet.live.safety import Mode, SafetySupervisor
     from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
     from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
-    from cybercarpet.live.types import Limits
     from cybercarpet.live.vr_out import VrOutConfig, VrPublisher
     from cybercarpet.scenarios import get_scenario
 
-    cfg = load_config(None)
-    cfg = dataclasses.replace(cfg, limits=Limits(2.0, 1.5, 2.5, 2.5))  # as the e2e rig
+    cfg = load_config(None)  # the default limits, as the e2e rig
     lim = cfg.limits
     can_cfg = Cia402Config(
         interface="virtual", channel=channel, belt_node_id=1, turntable_node_id=2,

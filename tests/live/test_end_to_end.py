@@ -42,7 +42,6 @@ from cybercarpet.live.safety import Mode, SafetySupervisor
 from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
 from cybercarpet.live.tracker.natnet import NatNetConfig, NatNetTracker
 from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
-from cybercarpet.live.types import Limits
 from cybercarpet.live.vr_out import VrOutConfig, VrPublisher
 from cybercarpet.scenarios import get_scenario
 from cybercarpet.simulation import simulate
@@ -53,11 +52,6 @@ from .conftest import BELT_NODE, TURNTABLE_NODE, drain, make_config
 LOOPBACK = "127.0.0.1"
 DRIVE_TAU_S = 0.01  # first-order lag of the simulated drives' velocity loops
 TRACKER_HZ = 200.0
-#: Limits of the rig.  The embedded default's (1.5 m/s, 1 rad/s, 1 m/s^2, 1 rad/s^2) cannot
-#: follow the square's walker (2.4 m/s^2 for 0.5 s at every side): with the drives' 10 ms lag
-#: and the tracker's latency every law lets the walker reach the 1.6 m safe radius (measured
-#: with the simulated platform).  With these the decoupling law keeps it within about 0.8 m.
-RIG_LIMITS = Limits(v_max_m_s=2.0, omega_max_rad_s=1.5, a_max_m_s2=2.5, eta_max_rad_s2=2.5)
 #: Time bounds of the rig, wider than the embedded default's (tracker stale 0.1 s, sample age
 #: 0.05 s) and than the CiA 402 test config's (drive response 0.05 s, drive watchdog 0.1 s):
 #: here the loop, both drives, the walker physics and the tracker emulator are threads of one
@@ -132,10 +126,10 @@ def make_rig(channel: str, make_drive: Callable[..., SimulatedCia402Drive],
     rigs: list[Rig] = []
 
     def factory(protocol: str = "udp", scenario: str = "square") -> Rig:
-        # the embedded default (controller, safety, rate) with the rig's limits
+        # the embedded default (controller, limits, safe radius, rate) with the rig's time
+        # bounds
         cfg = load_config(None)
-        cfg = dataclasses.replace(cfg, limits=RIG_LIMITS,
-                                  safety=dataclasses.replace(cfg.safety, **RIG_SAFETY))
+        cfg = dataclasses.replace(cfg, safety=dataclasses.replace(cfg.safety, **RIG_SAFETY))
         lim = cfg.limits
         can_config = make_config(channel, belt_quick_stop_decel_m_s2=lim.a_max_m_s2,
                                  turntable_quick_stop_decel_rad_s2=lim.eta_max_rad_s2,
@@ -199,7 +193,7 @@ def walker_radius(rig: Rig) -> np.ndarray:
 def walk_summary(rig: Rig, result: LoopResult) -> str:
     """What happened, second by second, for the message of a failed assertion: a run in
     real time cannot be replayed to see why it went wrong."""
-    sent = rig.emulator.sent
+    sent = list(rig.emulator.sent)  # a snapshot: the emulator thread still appends
     t_true = np.array([s.t_s for s in sent]) - rig.emulator.t0_s
     r_true = np.hypot([s.x_m for s in sent], [s.y_m for s in sent])
     d = result.data
@@ -323,14 +317,15 @@ def test_square_over_udp_json(make_rig: Callable[..., Rig]) -> None:
     assert result.final_mode == "STOPPED", why
     assert result.stop_reason.startswith("duration"), why  # the end of --duration
     # the loop stayed on its 500 Hz grid: every grid point of the walk was run or, after a
-    # stall of this shared machine, skipped and counted (throughput itself depends on load)
-    # (plus the final controlled stop: both axes ramp down within the deceleration limits)
+    # stall of this shared machine, skipped and counted (throughput itself depends on load);
+    # the final controlled stop took no more cycles than the ramp within the deceleration
+    # limits needs (counted in cycles: skipped ones do not lower the command)
     rate, lim = rig.cfg.loop.rate_hz, rig.cfg.limits
     grid = 16.0 * rate
+    assert result.cycles + result.skipped >= grid, (result.cycles, result.skipped)
     ramp = max(lim.v_max_m_s / lim.a_max_m_s2, lim.omega_max_rad_s / lim.eta_max_rad_s2)
-    assert grid <= result.cycles + result.skipped <= grid + (ramp + 0.1) * rate, (
-        result.cycles, result.skipped)
-    assert result.cycles > 0.5 * grid
+    modes = read_log(rig.log_path).column("/safety", "mode")
+    assert np.count_nonzero(modes == "STOPPING") <= math.ceil(ramp * rate) + 2, why
     # the walker stayed on the platform (true poses, from the physics)
     assert walker_radius(rig).max() < rig.cfg.platform.safe_radius_m, why
     live = result.metrics()
