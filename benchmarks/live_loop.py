@@ -96,7 +96,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
     from cybercarpet.live.loop import LiveLoop, build_controller, log_metadata
-    from cybercarpet.live.safety import Mode, SafetySupervisor
+    from cybercarpet.live.safety import SafetySupervisor
     from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
     from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
     from cybercarpet.live.vr_out import VrOutConfig, VrPublisher
@@ -124,14 +124,9 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
         log = LogWriter(Path(tmp) / "bench.mcap", metadata=log_metadata(
             cfg.controller, controller, cfg.platform.radius_m, walker.name, "benchmark"))
         vr = VrPublisher(VrOutConfig(json_port=9))  # discard port: nothing listens
-
-        def begin_walk(lp: LiveLoop, _k: int, _start: float) -> None:
-            if lp.supervisor.mode is Mode.RUNNING:  # the walker waits for the platform
-                emulator.begin_walk()
-
         loop = LiveLoop(controller, SafetySupervisor(safety), tracker,
                         Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name,
-                        on_cycle=begin_walk)
+                        on_cycle=emulator.begin_walk_when_running)
         loop.warm_up()
         emulator.start()
         try:

@@ -38,7 +38,7 @@ from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
 from cybercarpet.live.log import LogWriter, read_log
 from cybercarpet.live.loop import LiveLoop, LoopResult, build_controller, log_metadata
 from cybercarpet.live.replay import replay_log
-from cybercarpet.live.safety import Mode, SafetySupervisor
+from cybercarpet.live.safety import SafetySupervisor
 from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
 from cybercarpet.live.tracker.natnet import NatNetConfig, NatNetTracker
 from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
@@ -169,8 +169,7 @@ def run_walk(rig: Rig, duration_s: float, **loop_kwargs: Any) -> LoopResult:
     hook = loop_kwargs.pop("on_cycle", None)
 
     def on_cycle(loop: LiveLoop, k: int, start: float) -> None:
-        if loop.supervisor.mode is Mode.RUNNING:
-            rig.emulator.begin_walk()
+        rig.emulator.begin_walk_when_running(loop, k, start)
         if hook is not None:
             hook(loop, k, start)
 

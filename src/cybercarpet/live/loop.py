@@ -749,6 +749,7 @@ class LiveLoop:
         acc = self._accepted
         cmd: Command | None = None
         stamp = _NAN
+        measured_s = _NAN  # time of the measurement the controller was stepped on
         if acc is not None and self._controller_ok:
             # the measurement time is the sample's arrival: the observer advances by the
             # time between samples, not by cycles (cybercarpet.control.step)
@@ -766,6 +767,8 @@ class LiveLoop:
                     cmd = None
                 self._step.append(time.perf_counter() - t_step)
                 stamp = acc.stamp_s
+                if cmd is not None:
+                    measured_s = meas.t_s
         # 5. command level
         if cmd is None:
             v_cmd, w_cmd = (self._sent.v_m_s, self._sent.omega_rad_s) if self._accel else (
@@ -805,8 +808,7 @@ class LiveLoop:
                             acc_xw_m_s2=derived[13], acc_yw_m_s2=derived[14])
         # 9. log
         if self._logq is not None:
-            self._log_cycle(now, sample, out, state, v_cmd, w_cmd,
-                            _NAN if cmd is None or acc is None else acc.received_s, x, y, tw,
+            self._log_cycle(now, sample, out, state, v_cmd, w_cmd, measured_s, x, y, tw,
                             derived)
         self._last_out = out
         self._auto_start(out, now)

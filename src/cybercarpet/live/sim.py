@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 from cybercarpet import model as _m
 from cybercarpet.live.drives.cia402 import Cia402Config, DriveError
+from cybercarpet.live.safety import Mode
 from cybercarpet.live.types import DriveCommand, PlatformState, TrackerSample
 from cybercarpet.simulation import Plant, Start
 from cybercarpet.walker import Walker
@@ -375,6 +376,12 @@ class TrackerEmulator:
     def begin_walk(self) -> None:
         """Start the walk now (no effect once it has begun)."""
         self._walk.set()
+
+    def begin_walk_when_running(self, loop, _k: int, _start: float) -> None:
+        """A ``LiveLoop`` ``on_cycle`` hook: the walk begins at the first cycle in which the
+        supervisor is RUNNING, i.e. once the loop controls the platform."""
+        if loop.supervisor.mode is Mode.RUNNING:
+            self.begin_walk()
 
     def start(self) -> None:
         if self._thread is not None:
