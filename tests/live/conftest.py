@@ -14,6 +14,7 @@ import pytest
 
 from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
 from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
+from cybercarpet.live.types import TrackerSample
 
 BELT_NODE = 1
 TURNTABLE_NODE = 2
@@ -120,3 +121,21 @@ def drain(bus: can.BusABC) -> list[can.Message]:
     while (msg := bus.recv(timeout=0)) is not None:
         frames.append(msg)
     return frames
+
+
+def poll_until_received(
+    tracker: Any, n_received: int, now_s: float | None = None, timeout_s: float = 2.0
+) -> list[TrackerSample]:
+    """Poll a UDP tracker source until ``stats['received'] >= n_received``; return the samples
+    ``poll`` returned (at ``now_s``, or at the current monotonic time)."""
+    samples: list[TrackerSample] = []
+    deadline = time.monotonic() + timeout_s
+    while True:
+        sample = tracker.poll(time.monotonic() if now_s is None else now_s)
+        if sample is not None:
+            samples.append(sample)
+        if tracker.stats["received"] >= n_received:
+            return samples
+        if time.monotonic() > deadline:
+            raise AssertionError(f"only {tracker.stats['received']} of {n_received} datagrams")
+        time.sleep(0.001)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import socket
 import struct
-import time
 from collections.abc import Iterator
 
 import pytest
@@ -39,7 +38,8 @@ from cybercarpet.live.tracker.natnet import (
     platform_pose_to_rigid_body,
     rigid_body_to_platform_pose,
 )
-from cybercarpet.live.types import TrackerSample
+
+from .conftest import poll_until_received
 
 LOOPBACK = "127.0.0.1"
 VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1), (4, 2)]
@@ -348,22 +348,6 @@ def tracker(version: tuple[int, int]) -> Iterator[NatNetTracker]:
 def sender(tracker: NatNetTracker, version: tuple[int, int]) -> Iterator[NatNetSender]:
     with NatNetSender(*tracker.address, version=version) as snd:
         yield snd
-
-
-def poll_until_received(
-    tracker: NatNetTracker, n_received: int, now_s: float | None = None, timeout_s: float = 2.0
-) -> list[TrackerSample]:
-    samples: list[TrackerSample] = []
-    deadline = time.monotonic() + timeout_s
-    while True:
-        sample = tracker.poll(time.monotonic() if now_s is None else now_s)
-        if sample is not None:
-            samples.append(sample)
-        if tracker.stats["received"] >= n_received:
-            return samples
-        if time.monotonic() > deadline:
-            raise AssertionError(f"only {tracker.stats['received']} of {n_received} datagrams")
-        time.sleep(0.001)
 
 
 def test_source_yields_the_rigid_body_pose(

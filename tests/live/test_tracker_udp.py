@@ -23,24 +23,9 @@ from cybercarpet.live.tracker.udp_json import (
 )
 from cybercarpet.live.types import TrackerSample
 
+from .conftest import poll_until_received
+
 LOOPBACK = "127.0.0.1"
-
-
-def poll_until_received(
-    tracker: UdpJsonTracker, n_received: int, now_s: float | None = None, timeout_s: float = 2.0
-) -> list[TrackerSample]:
-    """Poll until ``stats['received'] >= n_received``; return the samples poll returned."""
-    samples: list[TrackerSample] = []
-    deadline = time.monotonic() + timeout_s
-    while True:
-        sample = tracker.poll(time.monotonic() if now_s is None else now_s)
-        if sample is not None:
-            samples.append(sample)
-        if tracker.stats["received"] >= n_received:
-            return samples
-        if time.monotonic() > deadline:
-            raise AssertionError(f"only {tracker.stats['received']} of {n_received} datagrams")
-        time.sleep(0.001)
 
 
 @pytest.fixture
