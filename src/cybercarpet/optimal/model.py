@@ -188,19 +188,27 @@ def walker_stage_velocities(walker: Walker, dt_s: float, n: int, psi0_rad: float
     ``n`` steps ``[k dt, (k + 1) dt)``, as the simulator's RK4 meets them: shape ``(n, 2, 4)``.
 
     The virtual heading ``psi`` (``psi' = Omega_w``, from ``psi0_rad = theta_w - phi`` at
-    ``t = 0``) is integrated by the same RK4 -- its stage values are ``psi_k``, ``psi_k +
-    h/2 Omega(t_k)``, ``psi_k + h/2 Omega(t_k + h/2)``, ``psi_k + h Omega(t_k + h/2)`` -- and
-    each stage's intention is that of the segment holding ``t_k`` evaluated at the stage's
-    time (the simulator instead splits a step where a segment starts inside it: the
-    difference is of the order of the segment's jump over that piece).
+    ``t = 0``) is integrated as the simulator integrates ``theta_w - phi``: by RK4 (Simpson's
+    rule, ``Omega_w`` depending on time alone), on the pieces into which a walker segment's
+    start splits a step -- so ``psi_k`` at every sample is the simulator's.  Within a step the
+    stage values are RK4's -- ``psi_k``, ``psi_k + h/2 Omega(t_k)``, ``psi_k + h/2 Omega(t_k +
+    h/2)``, ``psi_k + h Omega(t_k + h/2)`` with the intention of the segment holding ``t_k``:
+    exactly the simulator's where no segment starts inside the step; where one does, the
+    simulator splits the step and the model's single step differs by that piece's change.
     """
     table = walker.table
+    starts = table[:, T0]
     out = np.empty((n, 2, 4))
     intent = np.empty(5)
     psi = float(psi0_rad)
     hint = 0
     h = float(dt_s)
     eps = 1e-9 * h
+
+    def omega_at(i: int, t: float) -> float:
+        intention_of(table, i, t, intent)
+        return float(intent[2])
+
     for k in range(n):
         t = k * h
         hint = segment_at(table, t + eps, hint)
@@ -209,18 +217,21 @@ def walker_stage_velocities(walker: Walker, dt_s: float, n: int, psi0_rad: float
         for j, tj in enumerate(times):
             intention_of(table, hint, tj, intent)
             omegas.append(float(intent[2]))
-            if j == 0:
-                psi_j = psi
-            elif j == 1:
-                psi_j = psi + 0.5 * h * omegas[0]
-            elif j == 2:
-                psi_j = psi + 0.5 * h * omegas[1]
-            else:
-                psi_j = psi + h * omegas[2]
+            # RK4's stage j of psi' = Omega: psi_k + c_j h Omega(stage j - 1)
+            psi_j = psi + (0.0, 0.5 * h, 0.5 * h, h)[j] * (omegas[j - 1] if j else 0.0)
             cp, sp = math.cos(psi_j), math.sin(psi_j)
             out[k, 0, j] = cp * intent[0] - sp * intent[1] + intent[3]
             out[k, 1, j] = sp * intent[0] + cp * intent[1] + intent[4]
-        psi += h / 6.0 * (omegas[0] + 2.0 * omegas[1] + 2.0 * omegas[2] + omegas[3])
+        # psi to t_(k+1), piece by piece as the simulator splits the step (Simpson per piece)
+        a, i = t, hint
+        while True:
+            b = float(starts[i + 1]) if i + 1 < starts.size else math.inf
+            end = b if b < t + h - eps else t + h
+            m = 0.5 * (a + end)
+            psi += (end - a) / 6.0 * (omega_at(i, a) + 4.0 * omega_at(i, m) + omega_at(i, end))
+            if end == t + h:
+                break
+            a, i = end, i + 1
     return out
 
 
