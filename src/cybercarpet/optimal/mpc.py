@@ -1,0 +1,533 @@
+"""The model-predictive controller ``mpc`` (issue 8, Sect. 2; specification
+:class:`cybercarpet.control.predictive.MpcLaw`; docs/mpc.md).
+
+Every update (``mpc_rate_hz``) it solves, approximately, on the model of
+:mod:`cybercarpet.optimal.model`::
+
+    min   sum_j h_j l(s_j, u_j) + w_R R_N^2 + w_V |p'_N|^2 + rho sum_j h_j sigma_j
+    s.t.  s_0 = the measured state (the walker's position carried ``lookahead_s`` ahead)
+          s_(j+1) = RK4(s_j, u_j, W, h_j)                       (model.rk4_step)
+          |v_j| <= v_max, |omega_j| <= omega_max                 (hard: the profile)
+          |a_j| <= a_max, |eta_j| <= eta_max                     (hard: the profile)
+          R_(j+1)^2 <= R_safe^2 + sigma_j,  sigma_j >= 0         (soft: the safe radius)
+
+with ``l`` the benchmark's stage cost (:func:`cybercarpet.analysis.metrics.stage_cost`) and
+the walker predicted at constant speed and turn rate in its own frame: its velocity in
+virtual-world axes ``W(tau) = Rot(Omega_hat tau) W_hat`` (``W_hat = Rot(theta) V_hat`` in the
+controller's virtual frame ``phi = -theta``; ``V_hat`` from the observer (14)-(15) of paper 1,
+``Omega_hat`` from the filtered rate of ``W_hat``'s direction).
+
+The solve is one real-time iteration: one step of CasADi's ``sqpmethod`` (exact Hessian,
+convexified, with CasADi's bundled active-set QP solver ``qrqp``), warm-started from the
+previous plan moved to the new start time.  The command at every control cycle is the plan's
+input of the interval it falls in, then limited so that neither the input nor the next
+velocity can leave its bound (bounded by construction, whatever the solver returned).  A
+solve that fails or returns a non-finite plan leaves the previous plan in force while it
+covers the time, and the bounded fallback law (:func:`fallback_command`) otherwise; both are
+counted in :attr:`MpcController.stats`.  A solve longer than ``1 / mpc_rate_hz`` is counted
+as a deadline miss; in the simulator its plan is used all the same (a simulation is
+deterministic and does not depend on the machine's speed), in the live loop (where the
+solve runs beside the cycle, :class:`cybercarpet.live.mpc_worker`) the running plan stays
+in force until the late one arrives.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from cybercarpet.analysis.metrics import DEFAULT_THRESHOLDS
+from cybercarpet.control.interface import Command, Measurement
+from cybercarpet.control.predictive import MpcLaw
+from cybercarpet.estimation import observer_update
+from cybercarpet.limits import PLAUSIBLE
+from cybercarpet.optimal import model as _m
+
+__all__ = ["MpcController", "MpcState", "SolveStats", "fallback_command"]
+
+#: Walker speeds below this [m/s] give no direction to estimate a turn rate from.
+TURN_MIN_SPEED_M_S = 0.3
+#: The turn-rate estimate is held within this [rad/s] (people turn on the spot at ~1-2 rad/s).
+TURN_MAX_RAD_S = 2.0
+#: The SQP return states that are a usable plan (one iteration ends at its limit).
+_USABLE = ("Solve_Succeeded", "Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small")
+
+
+@dataclass
+class SolveStats:
+    """What the solver did, cumulated over a run: solve times [s], counts of the solves that
+    missed their deadline, failed (the previous plan stayed in force) or left the fallback
+    law in charge, and the last solve's status and predicted trajectory."""
+
+    solve_times_s: list[float] = field(default_factory=list)
+    deadline_misses: int = 0
+    failures: int = 0
+    fallback_cycles: int = 0
+    last_status: str = ""
+    last_plan_t0_s: float = math.nan
+    last_prediction: np.ndarray | None = None
+
+    def summary(self) -> dict[str, float | int]:
+        t = np.asarray(self.solve_times_s) * 1e3
+        pct = (lambda q: float(np.percentile(t, q))) if t.size else (lambda q: math.nan)
+        return {"solves": int(t.size), "solve_ms_median": pct(50), "solve_ms_p99": pct(99),
+                "solve_ms_max": float(t.max()) if t.size else math.nan,
+                "deadline_misses": self.deadline_misses, "failures": self.failures,
+                "fallback_cycles": self.fallback_cycles}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MpcState:
+    """The controller's state between cycles (immutable: :meth:`MpcController.step` returns a
+    new one).  ``obs``: the previous measurement ``(t, x, y, theta, v, omega)`` or None;
+    ``vhat``: the observer's walker-velocity estimate; ``w_dir``, ``turn``: the direction of
+    ``W_hat`` and the turn-rate estimate; ``cycle``: control cycles stepped; ``plan_cycle``:
+    the cycle the plan starts at (-1: none); ``submit_cycle``: the cycle of the last update
+    (solved or handed to the background solver; -1: none); ``plan``: the solver's last
+    decision vector."""
+
+    obs: tuple[float, ...] | None = None
+    vhat: tuple[float, float] = (0.0, 0.0)
+    w_dir: float = math.nan
+    turn: float = 0.0
+    cycle: int = 0
+    plan_cycle: int = -1
+    submit_cycle: int = -1
+    plan: np.ndarray | None = field(default=None, compare=False)
+
+
+def _clip(x: float, lim: float) -> float:
+    return min(max(x, -lim), lim)
+
+
+def fallback_command(meas: Measurement, vhat: tuple[float, float], bounds: _m.Bounds,
+                     dt_s: float) -> tuple[float, float]:
+    """The bounded law in charge when no plan is: the belt follows the walker's estimated
+    velocity along it plus a pull ``0.5 (x cos theta + y sin theta)`` towards the centre
+    (time constant 0.5 s), the turntable is braked (time constant 0.5 s); both accelerations
+    within their bounds."""
+    c, s = math.cos(meas.theta_rad), math.sin(meas.theta_rad)
+    v_ref = _clip(c * vhat[0] + s * vhat[1] + 0.5 * (meas.x_m * c + meas.y_m * s),
+                  bounds.v_max_m_s)  # fmt: skip
+    a = _clip((v_ref - meas.v_m_s) / 0.5, bounds.a_max_m_s2)
+    eta = _clip(-meas.omega_rad_s / 0.5, bounds.eta_max_rad_s2)
+    return a, eta
+
+
+def _finite_bounds(b: _m.Bounds) -> _m.Bounds:
+    """``b`` with each infinite bound replaced by the plausible limit of
+    :data:`cybercarpet.limits.PLAUSIBLE` (5 m/s, 2 pi rad/s, 50 m/s^2, 100 rad/s^2): on an
+    unbounded platform the optimiser still has a bounded problem, and the controller never
+    asks for more than a platform carrying a walker could do."""
+
+    def fin(x: float, lim: float) -> float:
+        return x if math.isfinite(x) else lim
+
+    return _m.Bounds(fin(b.v_max_m_s, PLAUSIBLE.v_m_s),
+                     fin(b.omega_max_rad_s, PLAUSIBLE.omega_rad_s),
+                     fin(b.a_max_m_s2, PLAUSIBLE.a_m_s2),
+                     fin(b.eta_max_rad_s2, PLAUSIBLE.eta_rad_s2))
+
+
+class _Problem:
+    """The NLP of one update, built once (module doc), and its solver."""
+
+    def __init__(self, law: MpcLaw, bounds: _m.Bounds, safe_radius_m: float) -> None:
+        n = law.intervals
+        h0 = 1.0 / law.mpc_rate_hz
+        self.h = np.array([h0] + [(law.horizon_s - h0) / (n - 1)] * (n - 1))
+        self.tau = np.concatenate([[0.0], np.cumsum(self.h)])  # interval starts and the end
+        #: the times of the RK4 stages of every interval, (n, 4), from the plan's start
+        self.stage_times = self.tau[:-1, None] + self.h[:, None] * np.array([0.0, 0.5, 0.5, 1.0])
+        self.n = n
+        F = _m.rk4_step()
+        L = _m.stage_function()
+        X = ca.SX.sym("X", _m.NX, n + 1)
+        U = ca.SX.sym("U", _m.NU, n)
+        S = ca.SX.sym("sigma", n)
+        # parameters: s0, c = theta + phi of the walker's frame, W at the 4 stages of every
+        # interval (2 x 4n), W at the horizon's end
+        self.n_p = _m.NX + 1 + 8 * n + 2
+        P = ca.SX.sym("p", self.n_p)
+        cw = P[_m.NX]
+        wall = ca.reshape(P[_m.NX + 1 : _m.NX + 1 + 8 * n], 2, 4 * n)
+        w_end = P[_m.NX + 1 + 8 * n :]
+        g = [X[:, 0] - P[: _m.NX]]
+        lbg: list[float] = [0.0] * _m.NX
+        ubg: list[float] = [0.0] * _m.NX
+        J: Any = 0.0
+        r2 = safe_radius_m**2
+        for j in range(n):
+            hj = float(self.h[j])
+            wst = wall[:, 4 * j : 4 * j + 4]
+            g.append(F(X[:, j], U[:, j], wst, cw, hj) - X[:, j + 1])
+            lbg += [0.0] * _m.NX
+            ubg += [0.0] * _m.NX
+            g.append(X[0, j + 1] ** 2 + X[1, j + 1] ** 2 - S[j])
+            lbg.append(-math.inf)
+            ubg.append(r2)
+            lj, _ = L(X[:, j], U[:, j], wst[:, 0], cw)
+            J += hj * lj + law.radius_penalty * hj * S[j]
+        xn = X[:, n]
+        pdot = _m.rhs(xn, ca.DM.zeros(_m.NU), _m.walker_velocity(xn, w_end, cw))
+        J += law.terminal_radius_weight * (xn[0] ** 2 + xn[1] ** 2)
+        J += law.terminal_speed_weight * (pdot[0] ** 2 + pdot[1] ** 2)
+        z = ca.vertcat(ca.vec(X), ca.vec(U), S)
+        self.nx_all = _m.NX * (n + 1)
+        self.nu_all = _m.NU * n
+        lo_s, up_s = bounds.state_bounds()
+        lo_u, up_u = bounds.input_bounds()
+        self.lbx = np.concatenate([np.tile(lo_s, n + 1), np.tile(lo_u, n), np.zeros(n)])
+        self.ubx = np.concatenate([np.tile(up_s, n + 1), np.tile(up_u, n), np.full(n, math.inf)])
+        self.lbg = np.array(lbg)
+        self.ubg = np.array(ubg)
+        opts = {
+            "qpsol": "qrqp",
+            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
+                              "error_on_fail": False},
+            "max_iter": law.iterations,
+            "convexify_strategy": "eigen-clip",
+            "convexify_margin": 1e-6,
+            "print_header": False, "print_iteration": False, "print_time": False,
+            "print_status": False, "error_on_fail": False,
+        }  # fmt: skip
+        #: the NLP (x: plan, p: parameters, f: objective, g: constraints)
+        self.nlp = {"x": z, "p": P, "f": J, "g": ca.vertcat(*g)}
+        self.solver = ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
+
+    def initial_guess(self, s0: np.ndarray, u0: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """A plan that holds ``s0`` (the walker not moving): the cold start."""
+        z = np.zeros(self.nx_all + self.nu_all + self.n)
+        z[: self.nx_all] = np.tile(s0, self.n + 1)
+        z[self.nx_all : self.nx_all + self.nu_all] = np.tile(u0, self.n)
+        return z
+
+    def shifted(self, z: np.ndarray, dt_s: float, s0: np.ndarray) -> np.ndarray:
+        """The plan ``z`` moved ``dt_s`` later (states interpolated, inputs held, the last
+        interval repeated), starting from ``s0``: the warm start of the next update."""
+        n = self.n
+        xs = z[: self.nx_all].reshape(n + 1, _m.NX)
+        us = z[self.nx_all : self.nx_all + self.nu_all].reshape(n, _m.NU)
+        t_new = np.minimum(self.tau + dt_s, self.tau[-1])
+        out = np.empty_like(z)
+        xn = np.column_stack([np.interp(t_new, self.tau, xs[:, i]) for i in range(_m.NX)])
+        xn += (s0 - xn[0])[None, :] * np.linspace(1.0, 0.0, n + 1)[:, None]
+        out[: self.nx_all] = xn.ravel()
+        idx = np.minimum(np.searchsorted(self.tau, t_new[:-1], side="right") - 1, n - 1)
+        out[self.nx_all : self.nx_all + self.nu_all] = us[idx].ravel()
+        out[self.nx_all + self.nu_all :] = 0.0
+        return out
+
+    def solve(self, z0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, str]:
+        r = self.solver(x0=z0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        return np.asarray(r["x"]).ravel(), str(self.solver.stats().get("return_status", ""))
+
+    def plausible(self, z: np.ndarray) -> bool:
+        """Whether ``z`` is a usable plan: finite, within the bounds (up to the solver's
+        tolerance) and with the walker within 10 m (a diverged iterate is not)."""
+        if not np.all(np.isfinite(z)):
+            return False
+        tol = 1e-6
+        lo, up = self.lbx[: self.nx_all + self.nu_all], self.ubx[: self.nx_all + self.nu_all]
+        zz = z[: self.nx_all + self.nu_all]
+        if np.any(zz < lo - tol * (1 + np.abs(lo))) or np.any(zz > up + tol * (1 + np.abs(up))):
+            return False
+        xs = self.states(z)
+        return bool(np.all(xs[:, 0] ** 2 + xs[:, 1] ** 2 < 100.0))
+
+    def inputs(self, z: np.ndarray) -> np.ndarray:
+        return z[self.nx_all : self.nx_all + self.nu_all].reshape(self.n, _m.NU)
+
+    def states(self, z: np.ndarray) -> np.ndarray:
+        return z[: self.nx_all].reshape(self.n + 1, _m.NX)
+
+
+def _rotated(w: tuple[float, float], angles: np.ndarray) -> np.ndarray:
+    """``Rot(angle) w`` for every angle: shape ``angles.shape + (2,)``."""
+    c, s = np.cos(angles), np.sin(angles)
+    return np.stack([c * w[0] - s * w[1], s * w[0] + c * w[1]], axis=-1)
+
+
+class Preview:
+    """Perfect prediction, for studies and tests only (a controller cannot know the walker's
+    future): the walker's true velocity ``W`` in virtual-world axes from its table, at any
+    time, with the true ``c = theta_0 + phi_0`` (``phi_0 = 0``: the simulator's start).
+    ``W`` is tabulated every ``step_s`` with the simulator's RK4 heading and interpolated."""
+
+    def __init__(self, walker: Any, theta0_rad: float, theta_w0_rad: float,
+                 step_s: float = 1e-3) -> None:
+        n = int(math.ceil(walker.duration_s / step_s)) + 2
+        self.c = float(theta0_rad)
+        self.t = np.arange(n + 1) * step_s
+        tab = _m.walker_stage_velocities(walker, step_s, n, theta_w0_rad)
+        self.w = np.vstack([tab[:, :, 0], tab[-1:, :, 3]])
+
+    def velocities(self, stage_times: np.ndarray,
+                   t_end: float) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(c, W at stage_times (shape + (2,)), W at t_end)``."""
+        ws = np.stack([np.interp(stage_times, self.t, self.w[:, i]) for i in (0, 1)], axis=-1)
+        we = np.array([np.interp(t_end, self.t, self.w[:, i]) for i in (0, 1)])
+        return self.c, ws, we
+
+
+class _Background:
+    """The solve beside the live cycle: one worker thread that solves what :meth:`submit`
+    hands it (CasADi's solvers run outside Python's interpreter lock) while the cycle goes
+    on; :meth:`poll` returns a finished solve once."""
+
+    def __init__(self, problem: _Problem) -> None:
+        self.problem = problem
+        self._cv = threading.Condition()
+        self._job: tuple[np.ndarray, np.ndarray, int] | None = None
+        self._done: tuple[np.ndarray, str, float, int] | None = None
+        self._busy = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="mpc-solver", daemon=True)
+        self._thread.start()
+
+    @property
+    def busy(self) -> bool:
+        return self._busy
+
+    def submit(self, z0: np.ndarray, p: np.ndarray, cycle: int) -> bool:
+        """Hand a solve to the worker; False (nothing done) while it is still busy."""
+        with self._cv:
+            if self._busy or self._closed:
+                return False
+            self._busy = True
+            self._job = (z0, p, cycle)
+            self._cv.notify()
+        return True
+
+    def poll(self) -> tuple[np.ndarray, str, float, int] | None:
+        """``(z, status, seconds, cycle submitted)`` of a finished solve, once; else None."""
+        with self._cv:
+            done, self._done = self._done, None
+        return done
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._job is None and not self._closed:
+                    self._cv.wait()
+                if self._closed:
+                    return
+                job, self._job = self._job, None
+            assert job is not None
+            t0 = time.perf_counter()
+            try:
+                z, status = self.problem.solve(job[0], job[1])
+            except Exception as e:  # a solver error is a failed solve, never a dead worker
+                z, status = np.full_like(job[0], math.nan), f"error: {e}"
+            with self._cv:
+                self._done = (z, status, time.perf_counter() - t0, job[2])
+                self._busy = False
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+        self._thread.join(timeout=5.0)
+
+
+class MpcController:
+    """The ``mpc`` law as a :class:`~cybercarpet.control.interface.StepController` at
+    acceleration level (module doc).  ``stats`` gathers what the solver did over a run."""
+
+    def __init__(self, law: MpcLaw, *, rate_hz: float, platform: Any = None,
+                 background: bool = False, preview: Preview | None = None) -> None:
+        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+        self.law = law
+        self._rate = float(rate_hz)
+        self.bounds = _finite_bounds(_m.Bounds.of(platform))
+        self.cycles_per_update = max(1, round(self._rate / law.mpc_rate_hz))
+        if law.lookahead_s is not None:
+            self.lookahead_s = law.lookahead_s
+        elif platform is None:
+            self.lookahead_s = 0.0
+        else:
+            from cybercarpet.plant.profiles import load_platform
+
+            sensing = load_platform(platform).sensing
+            self.lookahead_s = (0.0 if sensing.perfect else
+                                sensing.latency_s + 0.5 * sensing.jitter_s + 1.0 / self._rate)
+        self.problem = _Problem(law, self.bounds, DEFAULT_THRESHOLDS.safe_radius_m)
+        self.stats = SolveStats()
+        #: perfect prediction instead of the observer's (studies and tests only)
+        self.preview = preview
+        #: the live loop's solver beside the cycle (None: solved within the step)
+        self.background = _Background(self.problem) if background else None
+
+    def close(self) -> None:
+        """Stop the background solver (a no-op without one)."""
+        if self.background is not None:
+            self.background.close()
+
+    @property
+    def rate_hz(self) -> float:
+        return self._rate
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self._rate
+
+    @property
+    def level(self) -> str:
+        return "acceleration"
+
+    def describe(self) -> str:
+        law = self.law
+        return (f"mpc: horizon {law.horizon_s:g} s in {law.intervals} intervals, updated at "
+                f"{law.mpc_rate_hz:g} Hz, {law.iterations} SQP iteration(s) per update, "
+                f"lookahead {self.lookahead_s:.3g} s, rate {self._rate:g} Hz")  # fmt: skip
+
+    def initial_state(self) -> MpcState:
+        return MpcState()
+
+    # --- one cycle -------------------------------------------------------------------------
+
+    def _observe(self, st: MpcState, m: Measurement) -> MpcState:
+        """The observer (14)-(15) of paper 1 at acceleration level (the mean of the two
+        measured velocities over the interval, as :mod:`cybercarpet.control.step`), and the
+        turn-rate filter; nothing advances when the sample's time does not."""
+        if st.obs is None:
+            return replace(st, obs=tuple(m))
+        h = m.t_s - st.obs[0]
+        if not (h > 0.0 and math.isfinite(h)):
+            return st
+        pt, px, py, pth, pv, pw = st.obs
+        beta = math.exp(-self.law.k_w * h)
+        vhx, vhy = observer_update(px, py, pth, m.x_m, m.y_m, m.theta_rad,
+                                   0.5 * (pv + m.v_m_s), 0.5 * (pw + m.omega_rad_s), h, beta,
+                                   st.vhat[0], st.vhat[1])  # fmt: skip
+        c, s = math.cos(m.theta_rad), math.sin(m.theta_rad)
+        wx, wy = c * vhx - s * vhy, s * vhx + c * vhy  # W_hat = Rot(theta) V_hat
+        w_dir, turn = math.nan, 0.0
+        tau = self.law.turn_tau_s
+        if tau > 0.0 and math.hypot(wx, wy) > TURN_MIN_SPEED_M_S:
+            w_dir = math.atan2(wy, wx)
+            turn = st.turn
+            if math.isfinite(st.w_dir):
+                rate = math.remainder(w_dir - st.w_dir, 2.0 * math.pi) / h
+                turn += -math.expm1(-h / tau) * (rate - turn)
+            turn = _clip(turn, TURN_MAX_RAD_S)
+        return replace(st, obs=tuple(m), vhat=(vhx, vhy), w_dir=w_dir, turn=turn)
+
+    def _start_state(self, m: Measurement, vhat: tuple[float, float]) -> np.ndarray:
+        """The plan's initial state: the measurement, the walker's position carried
+        ``lookahead_s`` ahead along eq. (3) (the tracker sample is that old), velocities
+        within their bounds (so the problem is feasible)."""
+        x, y, th = m.x_m, m.y_m, m.theta_rad
+        v = _clip(m.v_m_s, self.bounds.v_max_m_s)
+        w = _clip(m.omega_rad_s, self.bounds.omega_max_rad_s)
+        la = self.lookahead_s
+        if la > 0.0:
+            xd = -v * math.cos(th) + y * w + vhat[0]
+            yd = -v * math.sin(th) - x * w + vhat[1]
+            x, y = x + la * xd, y + la * yd
+        return np.array([x, y, th, v, w])
+
+    def _problem_data(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
+        """The warm start and the parameters of an update at this cycle."""
+        s0 = self._start_state(m, st.vhat)
+        th = m.theta_rad
+        pr = self.problem
+        if self.preview is not None:
+            t_abs = st.cycle * self.dt_s + self.lookahead_s
+            c_frame, w_st, w_end = self.preview.velocities(t_abs + pr.stage_times,
+                                                           t_abs + pr.tau[-1])  # fmt: skip
+        else:  # constant speed and turn rate in the walker's frame (module doc)
+            c, s = math.cos(th), math.sin(th)
+            w0 = (c * st.vhat[0] - s * st.vhat[1], s * st.vhat[0] + c * st.vhat[1])
+            c_frame = 0.0
+            w_st = _rotated(w0, st.turn * pr.stage_times)
+            w_end = _rotated(w0, st.turn * pr.tau[-1:])[0]
+        # the parameter layout of _Problem: s0, c, W at the stages (column-major 2 x 4n), W end
+        p = np.concatenate([s0, [c_frame], w_st.reshape(-1, 2).ravel(), w_end])
+        if st.plan is None:
+            z0 = pr.initial_guess(s0)
+        else:
+            z0 = pr.shifted(st.plan, (st.cycle - st.plan_cycle) * self.dt_s, s0)
+        return z0, p
+
+    def _update(self, st: MpcState, m: Measurement) -> MpcState:
+        """Solve now (the simulator's way) and adopt the plan."""
+        z0, p = self._problem_data(st, m)
+        t0 = time.perf_counter()
+        z, status = self.problem.solve(z0, p)
+        return self._adopt(st, z, status, time.perf_counter() - t0, st.cycle, m.t_s)
+
+    def _adopt(self, st: MpcState, z: np.ndarray, status: str, elapsed: float, cycle: int,
+               t_s: float) -> MpcState:
+        """Take a finished solve (submitted at ``cycle``) as the plan, if usable."""
+        pr = self.problem
+        stats = self.stats
+        stats.solve_times_s.append(elapsed)
+        stats.last_status = status
+        if elapsed > 1.0 / self.law.mpc_rate_hz:
+            stats.deadline_misses += 1
+        if status not in _USABLE or not pr.plausible(z):
+            stats.failures += 1
+            return st
+        stats.last_plan_t0_s = t_s
+        stats.last_prediction = pr.states(z)
+        return replace(st, plan=z, plan_cycle=cycle)
+
+    def _plan_input(self, st: MpcState) -> tuple[float, float] | None:
+        """The plan's input for this cycle, or None if no plan covers it."""
+        if st.plan is None:
+            return None
+        pr = self.problem
+        t = (st.cycle - st.plan_cycle) * self.dt_s
+        if t >= pr.tau[-1]:
+            return None
+        j = min(int(np.searchsorted(pr.tau, t, side="right")) - 1, pr.n - 1)
+        u = pr.inputs(st.plan)[j]
+        return float(u[0]), float(u[1])
+
+    def _bounded(self, a: float, eta: float, m: Measurement) -> tuple[float, float]:
+        """``(a, eta)`` within their bounds and such that the next velocities stay within
+        theirs (``|v + a T| <= v_max``)."""
+        b, dt = self.bounds, self.dt_s
+        a = _clip(a, b.a_max_m_s2)
+        eta = _clip(eta, b.eta_max_rad_s2)
+        if math.isfinite(b.v_max_m_s):
+            a = min(max(a, (-b.v_max_m_s - m.v_m_s) / dt), (b.v_max_m_s - m.v_m_s) / dt)
+        if math.isfinite(b.omega_max_rad_s):
+            eta = min(max(eta, (-b.omega_max_rad_s - m.omega_rad_s) / dt),
+                      (b.omega_max_rad_s - m.omega_rad_s) / dt)  # fmt: skip
+        return a, eta
+
+    def step(self, state: MpcState, meas: Measurement) -> tuple[Command, MpcState]:
+        st = self._observe(state, meas)
+        bg = self.background
+        due = st.submit_cycle < 0 or st.cycle - st.submit_cycle >= self.cycles_per_update
+        if bg is None:
+            if due:  # every update period, whether the last one succeeded or not
+                st = self._update(replace(st, submit_cycle=st.cycle), meas)
+        else:
+            done = bg.poll()
+            if done is not None:
+                st = self._adopt(st, *done, meas.t_s)
+            if due:
+                z0, p = self._problem_data(st, meas)
+                if bg.submit(z0, p, st.cycle):  # busy: the solve in flight is late (counted
+                    st = replace(st, submit_cycle=st.cycle)  # when it ends)
+        u = self._plan_input(st)
+        if u is None or not (math.isfinite(u[0]) and math.isfinite(u[1])):
+            self.stats.fallback_cycles += 1
+            u = fallback_command(meas, st.vhat, self.bounds, self.dt_s)
+        a, eta = self._bounded(u[0], u[1], meas)
+        if not (math.isfinite(a) and math.isfinite(eta)):  # a non-finite measurement
+            self.stats.fallback_cycles += 1
+            a, eta = 0.0, 0.0
+        cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, meas.v_m_s + a * self.dt_s,
+                      meas.omega_rad_s + eta * self.dt_s, st.vhat[0], st.vhat[1], 1.0)
+        return cmd, replace(st, cycle=st.cycle + 1)

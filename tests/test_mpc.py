@@ -1,0 +1,252 @@
+"""The model-predictive controller ``mpc`` (cybercarpet.optimal.mpc): bounded by construction,
+fails safe, warm-started, real-time beside the live cycle.
+
+Runs are short (a few seconds of walk at the bench's 250 Hz, MPC at 50 Hz: about 150 solves
+of 1-3 ms each) to keep the suite fast.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from cybercarpet.analysis.bench import START  # noqa: E402
+from cybercarpet.analysis.metrics import felt_metrics  # noqa: E402
+from cybercarpet.control.interface import Measurement, StepController  # noqa: E402
+from cybercarpet.control.predictive import MpcLaw  # noqa: E402
+from cybercarpet.optimal import mpc as M  # noqa: E402
+from cybercarpet.plant.profiles import PROTOTYPE  # noqa: E402
+from cybercarpet.scenarios import get_scenario  # noqa: E402
+from cybercarpet.simulation import simulate  # noqa: E402
+
+RATE_HZ = 250.0
+
+
+def _walk(name: str, seconds: float):
+    w = get_scenario(name, seed=0)
+    return type(w)(w.name, w.table, seconds, w.description)
+
+
+def test_spec_validates_and_names_the_field():
+    with pytest.raises(ValueError, match="MpcLaw.horizon_s"):
+        MpcLaw(horizon_s=0.0)
+    with pytest.raises(ValueError, match="MpcLaw.intervals must be an integer"):
+        MpcLaw(intervals=2.5)
+    with pytest.raises(ValueError, match="update period"):
+        MpcLaw(horizon_s=0.01, mpc_rate_hz=50.0)
+    with pytest.raises(ValueError, match="MpcLaw.k_w"):
+        MpcLaw(k_w=math.nan)
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    assert isinstance(ctl, StepController) and ctl.level == "acceleration"
+    assert ctl.cycles_per_update == 5  # 250 Hz / 50 Hz
+    # lookahead: the prototype's tracker latency + half its jitter + one control period
+    s = PROTOTYPE.sensing
+    assert math.isclose(ctl.lookahead_s, s.latency_s + 0.5 * s.jitter_s + 1 / RATE_HZ)
+
+
+@pytest.fixture(scope="module")
+def prototype_run():
+    """6 s of the sudden-stop walk on the prototype (lag, dead time, tracker latency and
+    noise): the stop comes after about 4 s of walking."""
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    res = simulate(_walk("sidestep", 6.0), ctl, start=START, platform="prototype")
+    return ctl, res.data
+
+
+def test_commands_and_delivered_motion_stay_within_the_prototypes_bounds(prototype_run):
+    ctl, d = prototype_run
+    b = PROTOTYPE.drives
+    tol = 1e-9
+    # the commands asked of the drives (set-points) and what they delivered
+    assert np.abs(d["v_sp"]).max() <= b.v_max_m_s * (1 + tol)
+    assert np.abs(d["omega_sp"]).max() <= b.omega_max_rad_s * (1 + tol)
+    assert np.abs(d["v"]).max() <= b.v_max_m_s * (1 + tol)
+    assert np.abs(d["omega"]).max() <= b.omega_max_rad_s * (1 + tol)
+    assert np.abs(d["a"]).max() <= b.a_max_m_s2 * (1 + tol)
+    assert np.abs(d["eta"]).max() <= b.eta_max_rad_s2 * (1 + tol)
+    s = ctl.stats.summary()
+    assert s["solves"] >= 6.0 * 50 - 5 and s["failures"] == 0 and s["fallback_cycles"] == 0
+
+
+def test_it_keeps_the_walker_near_the_centre_and_moves_with_him(prototype_run):
+    _, d = prototype_run
+    f = felt_metrics(d)
+    r = np.hypot(d["x"], d["y"])
+    assert r.max() < 1.5 and not f["left_safe_radius"]
+    # walking at about 1.3 m/s, the belt carries the walker: the platform's speed follows his
+    assert np.abs(d["v"]).max() > 0.8
+
+
+def _step_all(ctl, meas_list):
+    st = ctl.initial_state()
+    out = []
+    for m in meas_list:
+        cmd, st = ctl.step(st, m)
+        out.append(cmd)
+    return out, st
+
+
+def _measurements(n, rate_hz=RATE_HZ, vw=(1.2, 0.0)):
+    """A walker at constant absolute velocity vw from (0.3, 0.1), the platform still."""
+    dt = 1.0 / rate_hz
+    return [Measurement(k * dt, 0.3 + vw[0] * k * dt, 0.1 + vw[1] * k * dt, 0.0, 0.0, 0.0)
+            for k in range(n)]
+
+
+def test_a_failed_solve_keeps_the_previous_plan_then_falls_back_to_a_bounded_law():
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    meas = _measurements(40)
+    cmds, st = _step_all(ctl, meas[:10])  # two good updates
+    assert ctl.stats.failures == 0 and st.plan is not None
+
+    def broken(z0, p):
+        return np.full_like(z0, np.nan), "Solve_Succeeded"
+
+    ctl.problem.solve = broken
+    before = ctl.stats.fallback_cycles
+    # the last plan covers 1.5 s: the failed updates leave it in force
+    st2 = st
+    for m in meas[10:20]:
+        cmd, st2 = ctl.step(st2, m)
+        assert math.isfinite(cmd.u0) and math.isfinite(cmd.u1)
+    assert ctl.stats.failures == 2 and ctl.stats.fallback_cycles == before
+    # once no plan covers the time, the fallback law commands, within the bounds
+    st3 = M.MpcState(obs=st2.obs, vhat=st2.vhat, cycle=st2.cycle)  # no plan
+    cmd, _ = ctl.step(st3, meas[20])
+    assert ctl.stats.fallback_cycles == before + 1
+    assert abs(cmd.u0) <= PROTOTYPE.drives.a_max_m_s2
+    assert abs(cmd.u1) <= PROTOTYPE.drives.eta_max_rad_s2
+
+
+def test_a_solver_that_raises_or_returns_wild_plans_never_gives_a_bad_command():
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    rng = np.random.default_rng(1)
+
+    def wild(z0, p):
+        return rng.normal(0.0, 1e6, z0.size), "Maximum_Iterations_Exceeded"
+
+    ctl.problem.solve = wild
+    b = PROTOTYPE.drives
+    st = ctl.initial_state()
+    v = w = 0.0
+    for m in _measurements(30):
+        m = m._replace(v_m_s=v, omega_rad_s=w)
+        cmd, st = ctl.step(st, m)
+        assert abs(cmd.u0) <= b.a_max_m_s2 and abs(cmd.u1) <= b.eta_max_rad_s2
+        v, w = v + cmd.u0 / RATE_HZ, w + cmd.u1 / RATE_HZ
+        assert abs(v) <= b.v_max_m_s + 1e-12 and abs(w) <= b.omega_max_rad_s + 1e-12
+    assert ctl.stats.failures == ctl.stats.summary()["solves"] > 0  # every wild plan refused
+
+
+def test_commands_keep_the_next_velocity_within_its_bound():
+    """At the belt's top speed a command that would push past it is cut to what keeps
+    ``|v + a T| <= v_max`` (bounded by construction, whatever the plan says)."""
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    m = Measurement(0.0, 2.0, 0.0, 0.0, 1.999, 0.0)
+    a, eta = ctl._bounded(2.0, 4.0, m)
+    assert a <= (2.0 - 1.999) * RATE_HZ + 1e-12 and eta == 4.0
+
+
+def test_warm_start_is_the_previous_plan_moved_in_time():
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    pr = ctl.problem
+    rng = np.random.default_rng(0)
+    z = rng.normal(size=pr.nx_all + pr.nu_all + pr.n)
+    xs = pr.states(z)
+    # moved by nothing from its own start: the same plan (slacks reset)
+    z0 = pr.shifted(z, 0.0, xs[0])
+    np.testing.assert_allclose(pr.states(z0), xs, atol=1e-12)
+    np.testing.assert_array_equal(pr.inputs(z0), pr.inputs(z))
+    # moved by the first interval: interval j + 1's input becomes interval j's where the
+    # grid's intervals have one length (j >= 1), the states are interpolated in time
+    h0 = pr.h[0]
+    z1 = pr.shifted(z, h0, xs[1])
+    u, u1 = pr.inputs(z), pr.inputs(z1)
+    np.testing.assert_array_equal(u1[0], u[1])
+    assert np.allclose(pr.states(z1)[0], xs[1])
+    # the real loop: every update after the first starts from the shifted last plan
+    seen = []
+    real = pr.solve
+
+    def spy(z0, p):
+        seen.append(z0.copy())
+        return real(z0, p)
+
+    pr.solve = spy
+    _step_all(ctl, _measurements(11))
+    assert len(seen) == 3
+    assert not np.allclose(seen[1][pr.nx_all:pr.nx_all + pr.nu_all], 0.0)  # not a cold start
+
+
+def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
+    """The real-time iteration is SQP: iterated on one problem it reaches the NLP's
+    optimum, which IPOPT finds independently."""
+    import casadi as ca
+
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    pr = ctl.problem
+    meas = _measurements(1)[0]
+    st = ctl._observe(ctl.initial_state(), meas)
+    st = M.replace(st, vhat=(1.0, 0.3))
+    z, p = ctl._problem_data(st, meas)
+    args = dict(p=p, lbx=pr.lbx, ubx=pr.ubx, lbg=pr.lbg, ubg=pr.ubg)
+    f = []
+    for _ in range(60):
+        z, status = pr.solve(z, p)
+        f.append(float(pr.solver(x0=z, **args)["f"]))
+    f_sqp = f[-1]
+    ip = ca.nlpsol("ip", "ipopt", pr.nlp, {"print_time": 0, "ipopt.print_level": 0,
+                                           "ipopt.sb": "yes", "ipopt.tol": 1e-10})
+    f_ip = float(ip(x0=pr.initial_guess(z[:5]), **args)["f"])
+    print(f"SQP objective after 1, 10, 30, 60 iterations: {f[0]:.9g} {f[9]:.9g} {f[29]:.9g} "
+          f"{f[59]:.9g}; IPOPT {f_ip:.9g}")
+    assert math.isclose(f_sqp, f_ip, rel_tol=1e-6)
+
+
+class _SlowProblem:
+    """A problem whose solve takes ``seconds`` of wall time, in C (sleeping: no lock held)."""
+
+    def __init__(self, problem, seconds):
+        self._p = problem
+        self.seconds = seconds
+
+    def __getattr__(self, name):
+        return getattr(self._p, name)
+
+    def solve(self, z0, p):
+        time.sleep(self.seconds)
+        return self._p.solve(z0, p)
+
+
+def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
+    ctl = M.MpcController(MpcLaw(), rate_hz=RATE_HZ, platform="prototype", background=True)
+    try:
+        ctl.background.problem = _SlowProblem(ctl.problem, 0.05)  # 50 ms: 2.5 update periods
+        st = ctl.initial_state()
+        worst = 0.0
+        t_end = time.perf_counter() + 0.6
+        k = 0
+        while time.perf_counter() < t_end:
+            m = _measurements(1)[0]._replace(t_s=k / RATE_HZ)
+            t0 = time.perf_counter()
+            cmd, st = ctl.step(st, m)
+            worst = max(worst, time.perf_counter() - t0)
+            assert math.isfinite(cmd.u0) and math.isfinite(cmd.u1)
+            k += 1
+            time.sleep(1.0 / RATE_HZ)
+        # the step hands solves over and returns: milliseconds below the solve's 50 ms
+        assert worst < 0.02, worst
+        s = ctl.stats.summary()
+        assert s["solves"] >= 5 and s["deadline_misses"] == s["solves"]
+        # until the first plan arrived the fallback law commanded
+        assert ctl.stats.fallback_cycles >= 1
+        assert st.plan is not None
+    finally:
+        ctl.close()
+    assert not any(t.name == "mpc-solver" and t.is_alive() for t in threading.enumerate())
