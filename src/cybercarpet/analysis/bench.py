@@ -54,9 +54,11 @@ import fnmatch
 import io
 import json
 import math
+import os
 import time
 import zlib
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -275,11 +277,15 @@ def _fields(cls: type) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Entry:
-    """One controller of the leaderboard: ``law`` (a feedback law at velocity level, or an
-    acceleration law of paper 2 on the smooth law) with ``gains`` (name, value), at its
-    defaults or ``tuned``.  ``gains`` holds what the tuner may change: ``k`` of a velocity
-    law that has one (``iol-integral``: ``k_i = k^2/4`` follows it), and ``k`` of the smooth
-    law with ``K1, K2`` for an acceleration law."""
+    """One controller of the leaderboard: ``law`` (a feedback law at velocity level, an
+    acceleration law of paper 2 on the smooth law, or a standalone law at its own level) with
+    ``gains`` (name, value), at its defaults or ``tuned``.  ``gains`` holds what the tuner may
+    change: ``k`` of a velocity law that has one (``iol-integral``: ``k_i = k^2/4`` follows
+    it), ``k`` of the smooth law with ``K1, K2`` for an acceleration law, and the ``tunable``
+    fields of a standalone law.
+
+    An entry is plain picklable data (names and numbers): a controller that is not compiled
+    (a standalone law) is built from it inside the worker process that runs it."""
 
     law: str
     level: str
@@ -292,7 +298,16 @@ class Entry:
 
     @property
     def feedback_law(self) -> str:
-        return self.law if self.level == "velocity" else _registry.acceleration_bases()[0]
+        if self.law in _registry.FEEDBACK_LAWS:
+            return self.law
+        return _registry.acceleration_bases()[0]
+
+    @property
+    def standalone(self) -> bool:
+        """True for a standalone law (its controller is not compiled: it runs in a worker
+        process, not in the batch simulator)."""
+        cls = _registry.FEEDBACK_LAWS.get(self.law)
+        return cls is not None and bool(cls.standalone())
 
     @property
     def gains_text(self) -> str:
@@ -302,11 +317,16 @@ class Entry:
         return Entry(self.law, self.level, tuple((n, float(gains[n])) for n, _ in self.gains),
                      tuned)  # fmt: skip
 
-    def controller(self, rate_hz: float = DEFAULT_RATE_HZ) -> Any:
-        """The compiled controller (:func:`cybercarpet.control.controller_from_names`)."""
+    def controller(self, rate_hz: float = DEFAULT_RATE_HZ, platform: Any = None) -> Any:
+        """The entry's controller (:func:`cybercarpet.control.controller_from_names`): the
+        compiled :class:`~cybercarpet.control.Controller` of a paper law, or the controller a
+        standalone law's ``build()`` returns for ``platform`` (its bounds by design)."""
         from cybercarpet.control.controllers import controller_from_names
 
         g = dict(self.gains)
+        if self.standalone:
+            return controller_from_names(self.law, rate_hz=rate_hz, platform=platform,
+                                         params=g)  # fmt: skip
         spec = _registry.feedback_law(self.feedback_law)
         dz = spec.default_deadzone_m if self.level == "velocity" else None
         if self.level == "acceleration":
@@ -317,10 +337,18 @@ class Entry:
         return controller_from_names(self.law, rate_hz=rate_hz, k=g.get("k"), deadzone=dz)
 
 
+#: The label of the offline optimum's row (:func:`run_bench` with ``optimum=True``).
+OPTIMUM = "optimum"
+
+
 def _default_entry(law: str) -> Entry:
     """The entry of ``law`` (a feedback or an acceleration law name) at its defaults."""
     if law in _registry.FEEDBACK_LAWS:
         cls = _registry.feedback_law(law)
+        if cls.standalone():
+            spec = cls()
+            return Entry(law, cls.level, tuple((n, float(getattr(spec, n)))
+                                               for n in cls.tunable))  # fmt: skip
         gains = (("k", float(cls().k)),) if "k" in _fields(cls) else ()
         return Entry(law, "velocity", gains)
     acc = _registry.acceleration_law(law)
@@ -334,18 +362,25 @@ def all_laws() -> tuple[str, ...]:
     return (*_registry.FEEDBACK_LAWS, *_registry.ACCELERATION_LAWS)
 
 
-def parse_laws(names: Sequence[str] | None) -> tuple[str, ...]:
+def parse_laws(names: Sequence[str] | None, exclude: Sequence[str] | None = None
+               ) -> tuple[str, ...]:
     """The laws ``names`` gives (each a name, or several separated by commas; None: all),
-    in registry order; :class:`BenchError` names an unknown one."""
-    if names is None:
-        return all_laws()
-    given = [n.strip() for item in names for n in item.split(",") if n.strip()]
+    without those of ``exclude`` (e.g. the slow ``mpc``), in registry order;
+    :class:`BenchError` names an unknown one."""
+    def split(items: Sequence[str]) -> list[str]:
+        return [n.strip() for item in items for n in item.split(",") if n.strip()]
+
+    given = all_laws() if names is None else tuple(split(names))
     if not given:
         raise BenchError(f"no law given; choose from {', '.join(all_laws())}")
-    for n in given:
+    left_out = split(exclude or ())
+    for n in (*given, *left_out):
         if n not in all_laws():
             raise BenchError(f"unknown law {n!r}; choose from {', '.join(all_laws())}")
-    return tuple(n for n in all_laws() if n in given)
+    chosen = tuple(n for n in all_laws() if n in given and n not in left_out)
+    if not chosen:
+        raise BenchError("every law given is excluded: nothing to run")
+    return chosen
 
 
 def default_entries(laws: Sequence[str] | None = None) -> list[Entry]:
@@ -373,6 +408,39 @@ def _felt_keys() -> tuple[str, ...]:
     return tuple(k for k, _ in FELT_METRICS)
 
 
+def _figures(
+    data: Mapping[str, np.ndarray],
+    singular: bool,
+    diverged: bool,
+    max_radius: float,
+    peaks: Mapping[str, float],
+) -> tuple[str, dict[str, float]]:
+    """One run's status and figures (:data:`RUN_FIGURES` and the felt metrics of its record
+    ``data``): the one place for a run of the batch, of a standalone law in a worker and of
+    the offline optimum."""
+    from cybercarpet.analysis.metrics import Thresholds, felt_metrics
+
+    if singular:
+        status = "singular"
+    elif diverged:
+        status = "diverged"
+    elif max_radius > BOUNDARY_M:
+        status = "left_platform"
+    else:
+        status = "ok"
+    figures: dict[str, float] = {}
+    n = len(data["t"])
+    if n:
+        figures.update({k: float(v) for k, v in felt_metrics(data, Thresholds()).items()})
+    else:  # stopped at its first sample: nothing to measure
+        figures.update({k: math.nan for k in _felt_keys()})
+    figures["max_radius"] = float(max_radius)
+    figures["duration_s"] = float(data["t"][-1]) if n else 0.0
+    for key, _ in PEAKS:
+        figures[key] = float(peaks[key])
+    return status, figures
+
+
 def _batch(
     walks: Sequence[Walk],
     controllers: Sequence[Any],
@@ -381,7 +449,6 @@ def _batch(
 ) -> list[tuple[str, dict[str, float]]]:
     """Run ``controllers[i]`` on ``walks[i]`` in one batch call; per run its status and
     figures."""
-    from cybercarpet.analysis.metrics import Thresholds, felt_metrics
     from cybercarpet.simulation import simulate_batch
 
     res = simulate_batch(
@@ -389,30 +456,96 @@ def _batch(
         seeds=[w.sensing_seed for w in walks], record=True,
     )  # fmt: skip
     assert res.records is not None  # record=True
-    thresholds = Thresholds()
-    out = []
-    for i in range(len(walks)):
-        data = res.records[i]
-        if res.singular[i]:
-            status = "singular"
-        elif res.diverged[i]:
-            status = "diverged"
-        elif res.max_radius[i] > BOUNDARY_M:
-            status = "left_platform"
-        else:
-            status = "ok"
-        figures: dict[str, float] = {}
-        n = len(data["t"])
-        if n:
-            figures.update({k: float(v) for k, v in felt_metrics(data, thresholds).items()})
-        else:  # stopped at its first sample: nothing to measure
-            figures.update({k: math.nan for k in _felt_keys()})
-        figures["max_radius"] = float(res.max_radius[i])
-        figures["duration_s"] = float(data["t"][-1]) if n else 0.0
-        for key in ("peak_v", "peak_omega", "peak_a", "peak_eta"):
-            figures[key] = float(getattr(res, key)[i])
-        out.append((status, figures))
-    return out
+    return [_figures(res.records[i], bool(res.singular[i]), bool(res.diverged[i]),
+                     float(res.max_radius[i]), {k: float(getattr(res, k)[i]) for k, _ in PEAKS})
+            for i in range(len(walks))]  # fmt: skip
+
+
+def _simulate_one(walk: Walk, controller: Any, platform: Any, start: Start) -> Any:
+    """:func:`~cybercarpet.simulation.simulate` of ``controller`` on ``walk`` as the batch
+    runs it (the walk's sensing seed, the bench's boundary); a run cut short (singular,
+    diverged) returns its partial result instead of raising."""
+    from cybercarpet.control.interface import SingularityError
+    from cybercarpet.simulation import DivergenceError, simulate
+
+    try:
+        return simulate(walk.walker, controller, platform=platform, seed=walk.sensing_seed,
+                        start=start, boundary_m=BOUNDARY_M)  # fmt: skip
+    except (SingularityError, DivergenceError) as e:
+        result = getattr(e, "result", None)
+        if result is None:
+            raise
+        return result
+
+
+def _result_figures(result: Any) -> tuple[str, dict[str, float]]:
+    """:func:`_figures` of one :class:`~cybercarpet.simulation.SimulationResult` (its raw
+    metrics are the batch's, in the same layout)."""
+    from cybercarpet import simulation as S
+
+    m = result.metrics_raw
+    peaks = {"peak_v": m[S.MT_PEAK_V], "peak_omega": m[S.MT_PEAK_W], "peak_a": m[S.MT_PEAK_A],
+             "peak_eta": m[S.MT_PEAK_ETA]}  # fmt: skip
+    return _figures(result.data, bool(m[S.MT_STATUS] == S.STATUS_SINGULAR),
+                    bool(m[S.MT_STATUS] == S.STATUS_DIVERGED), float(m[S.MT_MAX_R]),
+                    {k: float(v) for k, v in peaks.items()})  # fmt: skip
+
+
+def _spec_class(entry: Entry) -> Any:
+    """The class of ``entry``'s standalone law, shipped to the workers with the entry: a
+    class pickles by reference, so a worker that does not share the parent's registry (a
+    spawned process) imports the law's module, which registers it."""
+    return _registry.FEEDBACK_LAWS[entry.law]
+
+
+def _python_job(job: tuple[Walk, Entry, Any, float, Any, Start]) -> tuple[str, dict[str, float]]:
+    """One run of a standalone law, in a worker process: the controller is built here from
+    the picklable entry (a solver's objects, e.g. CasADi's, do not pickle)."""
+    walk, entry, cls, rate_hz, platform, start = job
+    if _registry.FEEDBACK_LAWS.get(entry.law) is not cls:  # a spawned worker: register it
+        _registry.FEEDBACK_LAWS.setdefault(entry.law, cls)
+    return _result_figures(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
+                                         start))  # fmt: skip
+
+
+class BenchRunError(RuntimeError):
+    """A run raised inside a worker process; the message names the entry and the walk."""
+
+
+def _workers(workers: int | None, n_jobs: int) -> int:
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise BenchError(f"workers must be an integer >= 1 (or None: every core), "
+                         f"got {workers!r}")  # fmt: skip
+    return max(1, min(workers, n_jobs))
+
+
+def _in_processes(fn: Callable[[Any], Any], jobs: Sequence[Any], names: Sequence[str],
+                  workers: int | None) -> list[Any]:
+    """``[fn(job) for job in jobs]``, across ``workers`` processes
+    (:class:`~concurrent.futures.ProcessPoolExecutor`; 1: in this process, in order).  What a
+    job raises is raised again as :class:`BenchRunError` naming ``names[i]``."""
+    n = _workers(workers, len(jobs))
+    if n == 1:
+        out = []
+        for job, name in zip(jobs, names, strict=True):
+            try:
+                out.append(fn(job))
+            except Exception as e:
+                raise BenchRunError(f"{name}: {type(e).__name__}: {e}") from e
+        return out
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        futures = [pool.submit(fn, job) for job in jobs]
+        results = []
+        for fut, name in zip(futures, names, strict=True):
+            try:
+                results.append(fut.result())
+            except Exception as e:
+                for f in futures:
+                    f.cancel()
+                raise BenchRunError(f"{name}: {type(e).__name__}: {e}") from e
+        return results
 
 
 def _chunks(jobs: list[tuple[Walk, Any]], rate_hz: float) -> list[list[tuple[Walk, Any]]]:
@@ -430,15 +563,37 @@ def _chunks(jobs: list[tuple[Walk, Any]], rate_hz: float) -> list[list[tuple[Wal
 
 
 def _run_jobs(
-    jobs: list[tuple[Walk, Any]],
+    jobs: list[tuple[Walk, Entry]],
     platform: Any,
     rate_hz: float,
     start: Start,
+    workers: int | None = None,
 ) -> list[tuple[str, dict[str, float]]]:
-    out: list[tuple[str, dict[str, float]]] = []
-    for chunk in _chunks(jobs, rate_hz):
-        out += _batch([w for w, _ in chunk], [c for _, c in chunk], platform, start)
-    return out
+    """Every ``(walk, entry)`` run, in order: the compiled entries' runs in batch calls
+    (threads), the standalone laws' runs across ``workers`` processes (default: one per
+    core), each building its controller from the entry."""
+    out: list[tuple[str, dict[str, float]] | None] = [None] * len(jobs)
+    compiled = [i for i, (_, e) in enumerate(jobs) if not e.standalone]
+    python = [i for i, (_, e) in enumerate(jobs) if e.standalone]
+    built: dict[Entry, Any] = {}
+    for i in compiled:
+        if jobs[i][1] not in built:
+            built[jobs[i][1]] = jobs[i][1].controller(rate_hz)
+    pairs = [(jobs[i][0], built[jobs[i][1]]) for i in compiled]
+    done: list[tuple[str, dict[str, float]]] = []
+    for chunk in _chunks(pairs, rate_hz) if pairs else []:
+        done += _batch([w for w, _ in chunk], [c for _, c in chunk], platform, start)
+    for i, r in zip(compiled, done, strict=True):
+        out[i] = r
+    if python:
+        py_jobs = [(jobs[i][0], jobs[i][1], _spec_class(jobs[i][1]), rate_hz, platform, start)
+                   for i in python]  # fmt: skip
+        names = [f"{jobs[i][1].label} on walk {jobs[i][0].name}" for i in python]
+        for i, r in zip(python, _in_processes(_python_job, py_jobs, names, workers),
+                        strict=True):  # fmt: skip
+            out[i] = r
+    assert all(r is not None for r in out)
+    return out  # type: ignore[return-value]
 
 
 def run_entries(
@@ -448,9 +603,13 @@ def run_entries(
     rate_hz: float = DEFAULT_RATE_HZ,
     start: Start = START,
     progress: Callable[[str], None] | None = None,
+    *,
+    workers: int | None = None,
 ) -> list[RunRecord]:
-    """Every entry on every walk of ``suite`` (one batch call per entry, or more for a long
-    suite); ``progress`` is called with a short message before each entry."""
+    """Every entry on every walk of ``suite`` (a compiled entry: one batch call, or more for a
+    long suite; a standalone law: one run per walk across ``workers`` processes, default one
+    per core, 1 in this process); ``progress`` is called with a short message before each
+    entry."""
     from cybercarpet.plant.profiles import load_platform
 
     profile = load_platform(platform)
@@ -458,8 +617,7 @@ def run_entries(
     for entry in entries:
         if progress:
             progress(f"{entry.label} on {len(suite.walks)} walks")
-        ctl = entry.controller(rate_hz)
-        results = _run_jobs([(w, ctl) for w in suite.walks], profile, rate_hz, start)
+        results = _run_jobs([(w, entry) for w in suite.walks], profile, rate_hz, start, workers)
         records += [RunRecord(entry.label, w.name, st, m)
                     for w, (st, m) in zip(suite.walks, results, strict=True)]  # fmt: skip
     return records
@@ -498,6 +656,8 @@ def tune(
     start: Start = START,
     factors: Sequence[float] = TUNE_FACTORS,
     progress: Callable[[str], None] | None = None,
+    *,
+    workers: int | None = None,
 ) -> TuneResult:
     """Tune ``entry``'s gains for ``platform`` on ``walks`` (the tuning set,
     :func:`tuning_suite`): a deterministic coordinate search on a log-spaced grid.
@@ -510,7 +670,7 @@ def tune(
     on beyond it a factor ``2^(1/2)`` at a time while the objective improves (at most
     :data:`EXTEND_STEPS` steps).  One sweep over the gains.  The first factor is 1 (the
     current point), so the chosen objective is never worse than the defaults' on the tuning
-    set.
+    set.  A standalone law's runs go across ``workers`` processes (:func:`run_entries`).
     """
     from cybercarpet.plant.profiles import load_platform
 
@@ -528,9 +688,8 @@ def tune(
         points = [dict(current, **{name: current[name] * float(f)}) for f in factors]
         keys = [tuple((n, p[n]) for n, _ in entry.gains) for p in points]
         todo = [(p, key) for p, key in zip(points, keys, strict=True) if key not in seen]
-        jobs = [(w, entry.with_gains(p).controller(rate_hz)) for p, _ in todo
-                for w in walks.walks]  # fmt: skip
-        results = _run_jobs(jobs, profile, rate_hz, start)
+        jobs = [(w, entry.with_gains(p)) for p, _ in todo for w in walks.walks]
+        results = _run_jobs(jobs, profile, rate_hz, start, workers)
         n = len(walks.walks)
         for j, (_, key) in enumerate(todo):
             seen[key] = _objective(results[j * n : (j + 1) * n])
@@ -553,8 +712,8 @@ def tune(
             p_new = dict(current, **{name: base * f_new})
             key = tuple((n, p_new[n]) for n, _ in entry.gains)
             if key not in seen:
-                jobs = [(w, entry.with_gains(p_new).controller(rate_hz)) for w in walks.walks]
-                seen[key] = _objective(_run_jobs(jobs, profile, rate_hz, start))
+                jobs = [(w, entry.with_gains(p_new)) for w in walks.walks]
+                seen[key] = _objective(_run_jobs(jobs, profile, rate_hz, start, workers))
                 tried.append((key, seen[key]))
             points.append(p_new)
             objs.append(seen[key])

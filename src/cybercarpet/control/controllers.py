@@ -11,8 +11,9 @@ simulator runs it in its compiled loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -27,6 +28,9 @@ from cybercarpet.control.interface import (
     StepController,
 )
 from cybercarpet.control.registry import ACCELERATION_LAWS, FEEDBACK_LAWS
+
+if TYPE_CHECKING:
+    from cybercarpet.plant.profiles import PlatformProfile
 from cybercarpet.control.specs import (
     AccelerationSpec,
     BacksteppingLaw,
@@ -61,6 +65,7 @@ __all__ = [
     "SmoothLaw",
     "StepController",
     "controller_from_names",
+    "law_spec",
     "singular_message",
 ]
 
@@ -232,6 +237,26 @@ def _pack_block(p: np.ndarray, first: int, size: int, spec: Any) -> None:
     p[first : first + len(values)] = values
 
 
+def law_spec(law: str, params: Mapping[str, Any] | None = None) -> FeedbackSpec:
+    """The specification of the feedback law ``law`` with the fields ``params`` set (the
+    others at their defaults).  Raises ValueError naming an unknown field (with the law's
+    fields) or a bad value (the spec's own check names the field)."""
+    cls = _registry.feedback_law(law)
+    fields = _registry.law_fields(law)
+    params = dict(params or {})
+    unknown = [n for n in params if n not in fields]
+    if unknown:
+        raise ValueError(
+            f"law {law!r} has no parameter {unknown[0]!r}; its parameters are "
+            f"{', '.join(fields) or 'none'}"
+        )
+    try:
+        return cls(**params)  # type: ignore[no-any-return]
+    except (TypeError, ValueError) as e:
+        given = ", ".join(f"{n}={v!r}" for n, v in params.items())
+        raise ValueError(f"law {law!r}: bad parameter ({given}): {e}") from None
+
+
 def controller_from_names(
     law: str = "smooth",
     *,
@@ -245,6 +270,8 @@ def controller_from_names(
     level: str = "velocity",
     accel_law: str = "cascaded",
     K: tuple[float | None, float | None] | None = None,
+    platform: PlatformProfile | None = None,
+    params: Mapping[str, Any] | None = None,
 ) -> StepController:
     """The controller that the command line and the live config describe by name: ``law``
     and ``accel_law`` are names in the registry (:mod:`cybercarpet.control.registry`); the
@@ -252,17 +279,22 @@ def controller_from_names(
 
     A parameter left at None takes its class default (paper values); ``K`` may leave either
     gain None; a gain the law does not have (``k_i`` of the sgn law) is not used.  A law
-    that is not ``composable`` (``none``) takes no dead zone and no feedforward.  Raises
-    ValueError naming what is wrong.
+    that is not ``composable`` (``none``, and every standalone law) takes no dead zone and no
+    feedforward.  ``params`` sets fields of the law's specification by name (every field of a
+    standalone law, e.g. ``perceptual``'s gains; any field of a compiled one); ``platform``
+    (a :class:`~cybercarpet.plant.profiles.PlatformProfile`) is given to the law's
+    ``build()``: a standalone law respects its bounds by design, a compiled law ignores it.
+    Raises ValueError naming what is wrong.
     """
     cls = _registry.feedback_law(law)
     if level not in LEVELS:
         raise ValueError(f"level must be 'velocity' or 'acceleration', got {level!r}")
     gains = {"k": k, "k_i": k_i}
-    fields = set(getattr(cls, "__dataclass_fields__", ()))
-    feedback = cls(**{n: v for n, v in gains.items() if v is not None and n in fields})
+    fields = set(_registry.law_fields(law))
+    given = {n: v for n, v in gains.items() if v is not None and n in fields}
+    feedback = law_spec(law, {**given, **dict(params or {})})
     if not cls.composable:
-        return feedback.build(rate_hz=rate_hz)  # type: ignore[no-any-return]
+        return feedback.build(rate_hz=rate_hz, platform=platform)
     ff = None
     if feedforward:
         kw = {"k_w": k_w, "wf_max_rad_s": wf_max_rad_s}
@@ -274,9 +306,12 @@ def controller_from_names(
         gains_k = tuple(d if g is None else g for g, d in zip(K or (None, None), default,
                                                               strict=True))  # fmt: skip
         acceleration = acc_cls(K=gains_k)
-    return feedback.build(  # type: ignore[no-any-return]
+    # a composable law written in Python before build() took a platform may not take one
+    blocks: dict[str, Any] = {} if platform is None else {"platform": platform}
+    return feedback.build(
         rate_hz=rate_hz,
         deadzone=DeadZone(*deadzone) if deadzone is not None else None,
         feedforward=ff,
         acceleration=acceleration,
+        **blocks,
     )

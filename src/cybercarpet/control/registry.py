@@ -46,11 +46,39 @@ def register(spec: Any) -> Any:
     name = spec.name
     if name != name.strip() or " " in name or name.startswith("-"):
         raise ValueError(f"{spec.__name__}.name {name!r} must be one word, usable as an option")
+    if kind == "feedback":
+        _check_feedback(spec)
     taken = {n for table in _TABLES.values() for n in table}
     if name in taken:
         raise ValueError(f"a law or block named {name!r} is already registered")
     _TABLES[kind][name] = spec
     return spec
+
+
+def _check_feedback(spec: Any) -> None:
+    """A feedback law's class attributes: its ``level`` and its ``tunable`` fields."""
+    level = getattr(spec, "level", "velocity")
+    if level not in ("velocity", "acceleration"):
+        raise ValueError(f"{spec.__name__}.level must be 'velocity' or 'acceleration', "
+                         f"got {level!r}")  # fmt: skip
+    fields = set(getattr(spec, "__dataclass_fields__", ()))
+    tunable = tuple(getattr(spec, "tunable", ()))
+    bad = [n for n in tunable if n not in fields]
+    if bad:
+        raise ValueError(f"{spec.__name__}.tunable names {', '.join(bad)}, not fields of the "
+                         f"law (fields: {', '.join(sorted(fields)) or 'none'})")  # fmt: skip
+
+
+def standalone_laws() -> tuple[str, ...]:
+    """The feedback laws that build their own controller (not compiled, not composable:
+    :meth:`~cybercarpet.control.specs.FeedbackSpec.standalone`)."""
+    return tuple(n for n, s in FEEDBACK_LAWS.items() if s.standalone())
+
+
+def law_fields(name: str) -> tuple[str, ...]:
+    """The parameters (dataclass fields) of the feedback law ``name``: what ``--param`` and
+    the live config's ``[controller]`` keys may set."""
+    return tuple(getattr(feedback_law(name), "__dataclass_fields__", ()))
 
 
 def unregister(name: str) -> None:

@@ -25,6 +25,7 @@ from cybercarpet.control.registry import register
 
 if TYPE_CHECKING:
     from cybercarpet.control.interface import StepController
+    from cybercarpet.plant.profiles import PlatformProfile
 
 
 def _positive(owner: str, name: str, value: float) -> float:
@@ -50,7 +51,17 @@ class FeedbackSpec:
     ``pack()`` must then start with the gain ``k`` of the smooth law's rate),
     ``composable`` (False for a law that takes no feedforward and no dead zone),
     ``default_deadzone_m`` (the dead zone ``(r_off, r_on)`` the command line gives the law
-    unless told otherwise, or None).
+    unless told otherwise, or None), ``level`` (the command level of the controller
+    :meth:`build` returns: ``"velocity"`` for the compiled laws here, whose acceleration level
+    is an :class:`AccelerationSpec` on top), ``tunable`` (the fields holding gains that the
+    benchmark's tuner may scale, :func:`cybercarpet.analysis.bench.tune`).
+
+    A **standalone** law -- a controller written in Python (or built on a solver) rather than
+    a branch of the compiled step -- has ``kernel_id = None`` and ``composable = False``: it
+    takes no dead zone, feedforward or acceleration law of the papers, its own fields are its
+    parameters (``--param NAME=VALUE``, the keys of the live config's ``[controller]``), and
+    :meth:`build` returns its :class:`~cybercarpet.control.interface.StepController`, given
+    the platform profile whose bounds it is to respect by design.
     """
 
     kind: ClassVar[str] = "feedback"
@@ -61,6 +72,14 @@ class FeedbackSpec:
     acceleration_base: ClassVar[bool] = False
     composable: ClassVar[bool] = True
     default_deadzone_m: ClassVar[tuple[float, float] | None] = None
+    level: ClassVar[str] = "velocity"
+    tunable: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def standalone(cls) -> bool:
+        """True for a law that builds its own controller (class doc): not compiled, not
+        composable with the papers' building blocks."""
+        return cls.kernel_id is None and not cls.composable
 
     def pack(self) -> tuple[float, ...]:
         """The law's parameters in the order its kernel branch reads them."""
@@ -70,12 +89,16 @@ class FeedbackSpec:
         self,
         *,
         rate_hz: float = 1000.0,
+        platform: PlatformProfile | None = None,
         deadzone: DeadZone | None = None,
         feedforward: Feedforward | None = None,
         acceleration: AccelerationSpec | None = None,
     ) -> StepController:
-        """The controller running this law: for a compiled law the
-        :class:`~cybercarpet.control.Controller` (imported here: it compiles kernels)."""
+        """The controller running this law at ``rate_hz``: for a compiled law the
+        :class:`~cybercarpet.control.Controller` (imported here: it compiles kernels), which
+        ignores ``platform`` (the platform's drives bound what it commands, the supervisor
+        clips it live); a standalone law overrides this and reads its bounds from
+        ``platform`` (None: the ideal, unbounded platform)."""
         from cybercarpet.control.controllers import Controller
 
         return Controller(
