@@ -77,8 +77,12 @@ __all__ = [
     "SUITES",
     "TUNE_FACTORS",
     "TUNING_SEED",
+    "OPTIMUM",
+    "OPTIMUM_WARM_STARTS",
     "BenchError",
     "BenchResult",
+    "BenchRunError",
+    "OptimumRun",
     "Entry",
     "Row",
     "RunRecord",
@@ -95,8 +99,10 @@ __all__ = [
     "pareto_figure",
     "run_bench",
     "run_entries",
+    "run_optimum",
     "tune",
     "tuning_suite",
+    "with_cost_ratio",
     "write_outputs",
 ]
 
@@ -815,6 +821,8 @@ MARKDOWN_COLUMNS: tuple[tuple[str, Callable[[Row], str]], ...] = (
     ("level", lambda r: r.level[:3] + "."),
     ("gains", lambda r: r.gains),
     ("cost mean / worst", lambda r: f"{_fmt(r.mean['cost'])} / {_fmt(r.worst['cost'])}"),
+    ("cost / optimum mean / worst", lambda r: f"{_fmt(r.mean.get('cost_ratio', math.nan))} / "
+                                              f"{_fmt(r.worst.get('cost_ratio', math.nan))}"),
     ("max R worst [m]", lambda r: _fmt(r.worst["max_radius"])),
     ("rms R [m]", lambda r: _fmt(r.mean["rms_radius"])),
     ("p95 a_app mean / worst [m/s²]",
@@ -827,11 +835,18 @@ MARKDOWN_COLUMNS: tuple[tuple[str, Callable[[Row], str]], ...] = (
 )  # fmt: skip
 
 
+#: The column that only a benchmark with the optimum has.
+RATIO_COLUMN = "cost / optimum mean / worst"
+
+
 def leaderboard_markdown(rows: Sequence[Row]) -> str:
-    """The leaderboard as a Markdown table (:data:`MARKDOWN_COLUMNS`)."""
-    lines = ["| " + " | ".join(h for h, _ in MARKDOWN_COLUMNS) + " |",
-             "|" + "---|" * len(MARKDOWN_COLUMNS)]  # fmt: skip
-    lines += ["| " + " | ".join(f(r) for _, f in MARKDOWN_COLUMNS) + " |" for r in rows]
+    """The leaderboard as a Markdown table (:data:`MARKDOWN_COLUMNS`; the
+    :data:`RATIO_COLUMN` only if a run has a ``cost_ratio``, i.e. the optimum was run)."""
+    ratio = any("cost_ratio" in r.mean for r in rows)
+    cols = [(h, f) for h, f in MARKDOWN_COLUMNS if ratio or h != RATIO_COLUMN]
+    lines = ["| " + " | ".join(h for h, _ in cols) + " |",
+             "|" + "---|" * len(cols)]  # fmt: skip
+    lines += ["| " + " | ".join(f(r) for _, f in cols) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -868,6 +883,115 @@ def detail_csv(records: Sequence[RunRecord], entries: Sequence[Entry]) -> str:
     return _csv_text(header, rows)
 
 
+# --- the offline optimum ----------------------------------------------------------------------
+
+#: How many of the best controllers' runs on a walk warm-start the optimum there (IPOPT finds
+#: local minima: issue 8 saw a cold start up to 25 % above a start from an MPC run).
+OPTIMUM_WARM_STARTS = 3
+
+
+@dataclass(frozen=True)
+class OptimumRun:
+    """The offline optimum on one walk: the solver's status, its time [s], its objective
+    (``objective``, the solver's own value of the cost) and the entries whose runs
+    warm-started it."""
+
+    walk: str
+    solver_status: str
+    solve_time_s: float
+    objective: float
+    warm_starts: tuple[str, ...]
+
+
+def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Start, Any]
+                 ) -> tuple[tuple[str, dict[str, float]], OptimumRun]:
+    """The optimum on one walk, in a worker process: the warm-start entries are run again
+    here with :func:`~cybercarpet.simulation.simulate` (deterministic: the record the bench
+    measured, with every channel) and their ``data`` handed to ``solve``
+    (:func:`cybercarpet.optimal.optimum.solve_walk` unless a test gives another)."""
+    walk, warm, rate_hz, platform, start, solve = job
+    if solve is None:
+        from cybercarpet.optimal.optimum import solve_walk as solve
+    datas = []
+    for entry, cls in warm:
+        if cls is not None:
+            _registry.FEEDBACK_LAWS.setdefault(entry.law, cls)
+        datas.append(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
+                                   start).data)  # fmt: skip
+    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=tuple(datas))
+    data = res.data
+    x, y = np.asarray(data["x"], dtype=float), np.asarray(data["y"], dtype=float)
+    max_radius = float(np.max(np.hypot(x, y))) if x.size else math.nan
+
+    def peak(name: str) -> float:
+        a = np.asarray(data[name], dtype=float) if name in data else np.zeros(0)
+        return float(np.max(np.abs(a))) if a.size else math.nan
+
+    peaks = {"peak_v": peak("v"), "peak_omega": peak("omega"), "peak_a": peak("a"),
+             "peak_eta": peak("eta")}  # fmt: skip
+    figures = _figures(data, False, False, max_radius, peaks)
+    run = OptimumRun(walk.name, str(res.solver_status), float(res.solve_time_s),
+                     float(res.cost), tuple(e.label for e, _ in warm))  # fmt: skip
+    return figures, run
+
+
+def _best_entries(records: Sequence[RunRecord], entries: Sequence[Entry], walk: str,
+                  n: int) -> list[Entry]:
+    """The ``n`` entries with the least cost on ``walk`` among the runs that ended ``ok``."""
+    by_label = {e.label: e for e in entries}
+    runs = [r for r in records if r.walk == walk and r.status == "ok"
+            and math.isfinite(r.metrics.get("cost", math.nan))]  # fmt: skip
+    runs.sort(key=lambda r: r.metrics["cost"])
+    return [by_label[r.entry] for r in runs[:n]]
+
+
+def run_optimum(
+    suite: Suite,
+    records: Sequence[RunRecord],
+    entries: Sequence[Entry],
+    platform: Any = "ideal",
+    rate_hz: float = DEFAULT_RATE_HZ,
+    start: Start = START,
+    *,
+    solve: Callable[..., Any] | None = None,
+    warm_starts: int = OPTIMUM_WARM_STARTS,
+    workers: int | None = None,
+) -> tuple[list[RunRecord], list[OptimumRun]]:
+    """The offline optimum on every walk of ``suite``, one walk per worker process, each
+    warm-started from the runs of the ``warm_starts`` entries with the least cost on that
+    walk (of ``records``).  ``solve(walker, platform, *, rate_hz, start, warm_starts)`` returns
+    an object with ``cost``, ``solver_status``, ``solve_time_s`` and ``data`` (the simulator's
+    channels); default :func:`cybercarpet.optimal.optimum.solve_walk`.  Its record's figures
+    are measured from ``data`` as every controller's are (:func:`_figures`), so its ``cost``
+    is the same formula on the same walk."""
+    from cybercarpet.plant.profiles import load_platform
+
+    profile = load_platform(platform)
+    jobs = []
+    for w in suite.walks:
+        best = _best_entries(records, entries, w.name, warm_starts)
+        warm = tuple((e, _spec_class(e) if e.standalone else None) for e in best)
+        jobs.append((w, warm, float(rate_hz), profile, start, solve))
+    names = [f"{OPTIMUM} on walk {w.name}" for w in suite.walks]
+    out = _in_processes(_optimum_job, jobs, names, workers)
+    recs = [RunRecord(OPTIMUM, w.name, st, m)
+            for w, ((st, m), _) in zip(suite.walks, out, strict=True)]  # fmt: skip
+    return recs, [run for _, run in out]
+
+
+def with_cost_ratio(records: Sequence[RunRecord]) -> list[RunRecord]:
+    """``records`` with the figure ``cost_ratio`` added to every run: its cost divided by the
+    optimum's on the same walk (NaN where the walk has no optimum, or it is not > 0)."""
+    best = {r.walk: r.metrics.get("cost", math.nan) for r in records if r.entry == OPTIMUM}
+    out = []
+    for r in records:
+        ref = best.get(r.walk, math.nan)
+        cost = r.metrics.get("cost", math.nan)
+        ratio = cost / ref if math.isfinite(ref) and ref > 0 else math.nan
+        out.append(RunRecord(r.entry, r.walk, r.status, {**r.metrics, "cost_ratio": ratio}))
+    return out
+
+
 # --- the whole benchmark ---------------------------------------------------------------------
 
 
@@ -886,6 +1010,7 @@ class BenchResult:
     tuning: tuple[TuneResult, ...]
     tuning_walks: tuple[str, ...]
     wall_s: float
+    optimum: tuple[OptimumRun, ...] = ()
 
     def bounds_held(self) -> dict[str, bool]:
         """Per entry: whether no delivered ``|v|, |omega|, |a|, |eta|`` of any run exceeded
@@ -918,6 +1043,9 @@ class BenchResult:
                              "runs_failed": t.objective[0], "mean_cost": t.objective[1],
                              "points_tried": len(t.tried)} for t in self.tuning],
             },
+            "optimum": [{"walk": o.walk, "solver_status": o.solver_status,
+                         "solve_time_s": o.solve_time_s, "objective": o.objective,
+                         "warm_starts": list(o.warm_starts)} for o in self.optimum],
             "wall_s": self.wall_s,
         })  # fmt: skip
 
@@ -934,12 +1062,13 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
-def planned_steps(laws: Sequence[str] | None = None, tune_gains: bool = True) -> int:
+def planned_steps(laws: Sequence[str] | None = None, tune_gains: bool = True,
+                  optimum: bool = False) -> int:
     """How many times :func:`run_bench` calls ``progress``: one per gain of each tuned law
-    (a tuning sweep), one per entry run on the suite."""
+    (a tuning sweep), one per entry run on the suite, one for the optimum."""
     defaults = default_entries(laws)
     tuned = [e for e in defaults if e.gains] if tune_gains else []
-    return sum(len(e.gains) for e in tuned) + len(defaults) + len(tuned)
+    return sum(len(e.gains) for e in tuned) + len(defaults) + len(tuned) + int(optimum)
 
 
 def run_bench(
@@ -952,11 +1081,23 @@ def run_bench(
     tuning: Suite | None = None,
     start: Start = START,
     progress: Callable[[str], None] | None = None,
+    optimum: bool = False,
+    solve_optimum: Callable[..., Any] | None = None,
+    warm_starts: int = OPTIMUM_WARM_STARTS,
+    workers: int | None = None,
 ) -> BenchResult:
     """The benchmark: every law of ``laws`` (default all) at its defaults and, with
     ``tune_gains``, tuned on ``tuning`` (default :func:`tuning_suite`) for ``platform``;
     every entry on every walk of ``suite``; the leaderboard.  ``progress`` is called before
-    each batch of work."""
+    each batch of work.  Standalone laws run across ``workers`` processes (default: one per
+    core).
+
+    With ``optimum``, the offline optimum on every walk (:func:`run_optimum`, solved by
+    ``solve_optimum``, default :func:`cybercarpet.optimal.optimum.solve_walk`, warm-started
+    from the ``warm_starts`` best runs on the walk) joins the leaderboard as the row
+    :data:`OPTIMUM`, and every run gains the figure ``cost_ratio``, its cost over the
+    optimum's on the same walk (:func:`with_cost_ratio`): the leaderboard's "cost / optimum"
+    column gives its mean and worst over the walks."""
     from cybercarpet.plant.profiles import load_platform
 
     t0 = time.perf_counter()
@@ -969,17 +1110,27 @@ def run_bench(
     if tune_gains and any(e.gains for e in defaults):
         tuning = tuning if tuning is not None else tuning_suite()
         tuning_walks = tuple(w.name for w in tuning.walks)
-        tuned = [tune(e, tuning, profile, rate_hz, start, progress=progress)
+        tuned = [tune(e, tuning, profile, rate_hz, start, progress=progress, workers=workers)
                  for e in defaults if e.gains]  # fmt: skip
     entries: list[Entry] = []
     for e in defaults:
         entries.append(e)
         entries += [t.entry for t in tuned if t.entry.law == e.law]
-    records = run_entries(entries, suite, profile, rate_hz, start, progress)
+    records = run_entries(entries, suite, profile, rate_hz, start, progress, workers=workers)
+    optimum_runs: list[OptimumRun] = []
+    if optimum:
+        if progress:
+            progress(f"{OPTIMUM} on {len(suite.walks)} walks")
+        opt_records, optimum_runs = run_optimum(
+            suite, records, entries, profile, rate_hz, start, solve=solve_optimum,
+            warm_starts=warm_starts, workers=workers,
+        )  # fmt: skip
+        records = with_cost_ratio([*records, *opt_records])
+        entries.append(Entry(OPTIMUM, "offline"))
     rows = leaderboard(records, entries)
     return BenchResult(suite, profile, float(rate_hz), start, tuple(entries), tuple(records),
                        tuple(rows), tuple(tuned), tuning_walks,
-                       time.perf_counter() - t0)  # fmt: skip
+                       time.perf_counter() - t0, tuple(optimum_runs))  # fmt: skip
 
 
 # --- outputs ---------------------------------------------------------------------------------
@@ -1068,6 +1219,15 @@ def markdown_report(result: BenchResult) -> str:
         bad = [e for e, ok in held.items() if not ok]
         lines += ["Delivered |v|, |ω|, |a|, |η| within the platform's bounds in every run: "
                   + ("yes, for every entry." if not bad else f"NO for {', '.join(bad)}."), ""]
+    if result.optimum:
+        times = [o.solve_time_s for o in result.optimum]
+        statuses = sorted({o.solver_status for o in result.optimum})
+        lines += [f"Row {OPTIMUM}: the offline optimum (full knowledge of each walk, the "
+                  f"platform's bounds, the same cost), warm-started on each walk from the "
+                  f"{OPTIMUM_WARM_STARTS} runs of least cost; solver status "
+                  f"{', '.join(statuses)}; solve time {min(times):.3g}-{max(times):.3g} s. "
+                  "\"cost / optimum\": each run's cost over the optimum's on the same walk, "
+                  "mean and worst over the walks.", ""]
     if result.tuning:
         lines += [f"Tuned on {', '.join(result.tuning_walks)}: coordinate search over "
                   f"factors {', '.join(f'{f:.3g}' for f in TUNE_FACTORS)} of each gain (beyond "

@@ -51,7 +51,9 @@ later is counted as 'singular', not an error.
 The control rate defaults to 250 Hz: a 4 ms CANopen bus cycle (a common SYNC period of
 servo drives), twice the prototype's 120 Hz tracker; it halves the work of the live loop's
 500 Hz (88 s for the realistic suite with tuning on the prototype on two cores).
-All runs go through the batch simulator, in parallel on all cores.
+The compiled laws' runs go through the batch simulator, in parallel on all cores; a law
+written in Python (a standalone law: perceptual, mpc) runs one walk per worker process,
+one process per core (mpc is slow: --exclude mpc leaves it out).
 
 Ranking: by mean cost over the suite's walks; an entry with a run cut short (singular or
 diverged) ranks below all entries without one."""
@@ -70,8 +72,8 @@ def _epilog() -> str:
         "limit_active_fraction, cost), max_radius, duration_s and the delivered peaks peak_v,\n"
         "peak_omega, peak_a, peak_eta; docs/bench.md lists every column.\n\n"
         "Exit status: 0 done; 2 bad input (unknown suite, law or platform, --seeds out of\n"
-        "range, an --out that cannot be written); 1 an output could not be written after the\n"
-        "run."
+        "range, an --out that cannot be written); 1 a run raised in a worker process (the\n"
+        "message names the walk) or an output could not be written after the run."
     )
 
 
@@ -120,6 +122,17 @@ def add_bench(subparsers: Any, common: argparse.ArgumentParser) -> None:
         "(default: all)",
     )  # fmt: skip
     p.add_argument(
+        "--exclude", nargs="+", default=None, metavar="LAW",
+        help="laws to leave out of --laws, e.g. the slow mpc (space or comma separated)",
+    )  # fmt: skip
+    p.add_argument(
+        "--optimum", action="store_true",
+        help="add the offline optimum of every walk (cybercarpet.optimal.optimum, one walk "
+        "per worker process, warm-started from the best controllers' runs on it) as the row "
+        "'optimum', and the column 'cost / optimum' (each run's cost over the optimum's on "
+        "the same walk: mean and worst over the walks)",
+    )  # fmt: skip
+    p.add_argument(
         "--platform", default="ideal", metavar="NAME|FILE",
         help="platform profile: ideal, prototype or a .toml profile file (default: ideal)",
     )  # fmt: skip
@@ -158,7 +171,7 @@ def cmd_bench(args: argparse.Namespace, ui: UI) -> int:
     from cybercarpet.plant.profiles import PlatformError, load_platform
 
     try:
-        laws = B.parse_laws(args.laws)
+        laws = B.parse_laws(args.laws, args.exclude)
     except B.BenchError as e:
         raise UsageError(f"--laws: {_one_line(e)}") from None
     try:
@@ -177,13 +190,16 @@ def cmd_bench(args: argparse.Namespace, ui: UI) -> int:
             raise UsageError(f"tuning walks: {_one_line(e)}") from None
     if args.out is not None:  # before the run: fail fast on an unwritable directory
         _check_writable_dir("--out", args.out)
-    total = B.planned_steps(laws, args.tune)
+    total = B.planned_steps(laws, args.tune, args.optimum)
     with ui.status(_kernel_message()):
         _warm_up(B, platform, args.rate)
     try:
         with ui.steps(f"bench {args.suite} on {platform.name}", total=total) as steps:
             result = B.run_bench(suite, laws, platform, args.rate, tune_gains=args.tune,
-                                 tuning=tuning, progress=steps)  # fmt: skip
+                                 tuning=tuning, progress=steps,
+                                 optimum=args.optimum)  # fmt: skip
+    except B.BenchRunError as e:  # a run raised in a worker: not the user's input
+        raise RunError(_one_line(e)) from None
     except ValueError as e:
         raise UsageError(_one_line(e)) from None
     written = []

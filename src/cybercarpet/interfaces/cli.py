@@ -179,12 +179,26 @@ def add_simulate(subparsers: Any, common: argparse.ArgumentParser) -> None:
         default="smooth",
         help=f"feedback law: {_laws.choices_help('feedback')} (default: smooth; see "
         "'cybercarpet list'). A law that keeps the platform still (none) takes no dead "
-        "zone and no feedforward: their options are ignored",
+        "zone and no feedforward: their options are ignored. A law written in Python that "
+        "builds its own controller (standalone: it respects the --platform bounds by "
+        "design) runs at its own level and takes its parameters from --param; the options "
+        "of the papers' laws (--k, --level, --accel-law, --K, --deadzone, --feedforward, "
+        "--kw, --wf-max) are refused with it",
+    )
+    law.add_argument(
+        "--param",
+        action="append",
+        default=None,
+        type=_param,
+        metavar="NAME=VALUE",
+        help="set the field NAME of the law's specification (repeatable; VALUE is a TOML "
+        "value: a number, true/false, [a, b]; a bare word is a string), e.g. --param kd=4 "
+        "for a standalone law; 'cybercarpet list' names the laws",
     )
     law.add_argument(
         "--k",
         type=float,
-        default=1.0,
+        default=None,
         metavar="K",
         help="feedback gain k [1/s; 1/(m s) for smooth] (default: 1)",
     )
@@ -216,25 +230,26 @@ def add_simulate(subparsers: Any, common: argparse.ArgumentParser) -> None:
     law.add_argument(
         "--feedforward",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=None,
         help="add the feedforward (13) fed by the velocity observer (14)-(15) (default: on)",
     )
     law.add_argument(
-        "--kw", type=float, default=10.0, metavar="KW", help="observer gain k_w [1/s] (default: 10)"
+        "--kw", type=float, default=None, metavar="KW", help="observer gain k_w [1/s] (default: 10)"
     )
     law.add_argument(
         "--wf-max",
         type=float,
-        default=2.0,
+        default=None,
         metavar="W",
         help="saturation |omega_f| <= W of the feedforward [rad/s] (default: 2)",
     )
     law.add_argument(
         "--level",
         choices=("velocity", "acceleration"),
-        default="velocity",
+        default=None,
         help="command level: velocity (paper 1) or acceleration (paper 2; needs --law "
-        f"{' or '.join(_laws.acceleration_bases())}) (default: velocity)",
+        f"{' or '.join(_laws.acceleration_bases())}) (default: velocity; a standalone law "
+        "runs at its own level)",
     )
     law.add_argument(
         "--accel-law",
@@ -336,13 +351,63 @@ def add_simulate(subparsers: Any, common: argparse.ArgumentParser) -> None:
     p.set_defaults(func=cmd_simulate)
 
 
+def _param(text: str) -> tuple[str, Any]:
+    """The type of ``--param NAME=VALUE``: ``(NAME, VALUE)``, VALUE read as a TOML value (a
+    number, a boolean, an array), else kept as the string given."""
+    import tomllib
+
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name, tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return name, value.strip()
+
+
+def _validate_law(args: argparse.Namespace) -> None:
+    """The law's options: a standalone law (its own controller, level and parameters) refuses
+    the papers' options, each by name; ``--param`` names must be fields of the law."""
+    spec = _laws.feedback_law(args.law)
+    params = dict(args.param or ())
+    if params:
+        fields = _laws.law_fields(args.law)
+        for name in params:
+            if name not in fields:
+                raise UsageError(
+                    f"--param {name}: the law {args.law} has no parameter {name!r}; its "
+                    f"parameters are {', '.join(fields) or 'none'}"
+                )
+    args.params = params
+    if spec.standalone():
+        given = [o for o, v in (("--k", args.k), ("--ki", args.ki), ("--kw", args.kw),
+                                ("--wf-max", args.wf_max), ("--accel-law", args.accel_law),
+                                ("--K", args.K)) if v is not None]  # fmt: skip
+        if args.deadzone:
+            given.append("--deadzone")
+        if args.feedforward:
+            given.append("--feedforward")
+        if args.level is not None and args.level != spec.level:
+            given.append(f"--level {args.level}")
+        if given:
+            raise UsageError(
+                f"--law {args.law} builds its own controller at {spec.level} level, with its "
+                f"parameters given by --param ({', '.join(_laws.law_fields(args.law))}); it "
+                f"takes no {', '.join(given)}: leave {'them' if len(given) > 1 else 'it'} out"
+            )
+        args.level = spec.level
+    elif args.level is None:
+        args.level = "velocity"
+
+
 def _validate_simulate(args: argparse.Namespace) -> None:
     """Edge checks of every ``simulate`` option; raises :class:`UsageError`."""
-    _check_positive("--k", args.k)
-    if args.ki is not None:
-        _check_positive("--ki", args.ki)
-    _check_positive("--kw", args.kw)
-    _check_positive("--wf-max", args.wf_max)
+    _validate_law(args)
+    for option, value in (("--k", args.k), ("--ki", args.ki), ("--kw", args.kw),
+                          ("--wf-max", args.wf_max)):  # fmt: skip
+        if value is not None:
+            _check_positive(option, value)
     if args.level != "acceleration":  # no option silently ignored
         given = [o for o, v in (("--accel-law", args.accel_law), ("--K", args.K)) if v is not None]
         if given:
@@ -385,7 +450,8 @@ def _validate_simulate(args: argparse.Namespace) -> None:
             f"{args.boundary:g} m)"
         )
     bases = _laws.acceleration_bases()
-    if args.level == "acceleration" and args.law not in bases:
+    standalone = _laws.feedback_law(args.law).standalone()
+    if args.level == "acceleration" and args.law not in bases and not standalone:
         raise UsageError(
             f"--level acceleration needs --law {' or '.join(bases)} (paper 2 builds its "
             f"acceleration laws on the smooth law (10)-(11)), got --law {args.law}"
@@ -408,21 +474,28 @@ def _check_size(what: str, duration_s: float, rate_hz: float, substeps: int) -> 
 
 
 def build_controller(args: argparse.Namespace) -> StepController:
-    """The :class:`~cybercarpet.control.Controller` that the ``simulate`` options describe.
+    """The controller that the ``simulate`` options describe (the compiled
+    :class:`~cybercarpet.control.Controller` of a paper law, or a standalone law's own).
 
     Raises :class:`UsageError` for a combination the core rejects.
     """
     from cybercarpet.control.controllers import controller_from_names
 
     dz = args.deadzone
+    spec = _laws.feedback_law(args.law)
     if dz is None:  # the law's default: on for the sgn law, as in paper 1, Fig. 3
-        dz = _laws.feedback_law(args.law).default_deadzone_m or False
+        dz = spec.default_deadzone_m or False
+    # the platform profile goes to a standalone law's build() (its bounds by design); the
+    # compiled laws do not use it (the simulated drives bound what they command)
+    platform = args.platform if spec.standalone() else None
     try:
         return controller_from_names(
             args.law, rate_hz=args.rate, k=args.k, k_i=args.ki,
-            deadzone=tuple(dz) if dz else None, feedforward=args.feedforward, k_w=args.kw,
-            wf_max_rad_s=args.wf_max, level=args.level, accel_law=args.accel_law or "cascaded",
-            K=tuple(args.K) if args.K is not None else None,
+            deadzone=tuple(dz) if dz else None, feedforward=args.feedforward is not False,
+            k_w=args.kw, wf_max_rad_s=args.wf_max, level=args.level or "velocity",
+            accel_law=args.accel_law or "cascaded",
+            K=tuple(args.K) if args.K is not None else None, platform=platform,
+            params=getattr(args, "params", None) or dict(args.param or ()),
         )  # fmt: skip
     except ValueError as e:
         raise UsageError(_one_line(e)) from None

@@ -308,7 +308,13 @@ def cmd_run(args: argparse.Namespace, ui: _cli.UI) -> int:
 def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     from cybercarpet.live.config import ConfigError, LoopConfig, load_config
     from cybercarpet.live.log import LogWriter
-    from cybercarpet.live.loop import LiveLoop, OperatorSocket, build_controller, log_metadata
+    from cybercarpet.live.loop import (
+        LiveLoop,
+        OperatorSocket,
+        build_controller,
+        controller_platform,
+        log_metadata,
+    )
     from cybercarpet.live.operator import KEY_ENV, load_key
     from cybercarpet.live.safety import SafetySupervisor
     from cybercarpet.live.vr_out import VrPublisher
@@ -325,7 +331,11 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise UsageError(f"--duration must be > 0, got {args.duration:g}")
     try:
-        controller = build_controller(cfg.controller, rate)
+        # a standalone law is built for the bounds it must respect: the simulated platform's
+        # profile within the supervisor's limits, or those limits for real drives
+        profile = cfg.sim.profile if cfg.drives.backend == "sim" else None
+        controller = build_controller(cfg.controller, rate,
+                                      controller_platform(profile, cfg.limits))  # fmt: skip
     except ValueError as e:
         raise UsageError(f"{cfg.source}: {_one_line(e)}") from None
     try:

@@ -136,16 +136,20 @@ class ControllerConfig:
     gains: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
     deadzone: tuple[float, float] | None = None  # (R_off, R_on)
     feedforward: bool | None = None  # None: the controller's default
+    #: a standalone law's parameters (fields of its specification) given in the file
+    params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     def as_kwargs(self) -> dict[str, Any]:
         """Everything given in the file as one flat dict (law, level, accel_law, gains,
-        deadzone and feedforward if set)."""
+        deadzone and feedforward if set, a standalone law's ``params`` as a dict)."""
         out: dict[str, Any] = {"law": self.law, "level": self.level, "accel_law": self.accel_law}
         out.update(self.gains)
         if self.deadzone is not None:
             out["deadzone"] = self.deadzone
         if self.feedforward is not None:
             out["feedforward"] = self.feedforward
+        if self.params:
+            out["params"] = dict(self.params)
         return out
 
 
@@ -494,8 +498,41 @@ ACCELERATION_ONLY_KEYS: tuple[str, ...] = ("accel_law", "K1", "K2")
 FEEDFORWARD_ONLY_KEYS: tuple[str, ...] = ("kw", "wf_max")
 
 
+def _standalone_controller(t: _Table, law: str) -> ControllerConfig:
+    """``[controller]`` of a standalone law (``perceptual``, ``mpc``: a law that builds its own
+    controller): ``level`` is the law's own (may be left out), every other key a field of the
+    law's specification, validated by building it (the error names the key)."""
+    from cybercarpet.control.controllers import law_spec
+
+    cls = _control_registry.feedback_law(law)
+    level = t.string("level", cls.level, choices=CONTROL_LEVELS)
+    if level != cls.level:
+        raise t.error("level", f'law = "{law}" runs at level "{cls.level}" (its own); remove '
+                               f"the key or set it to \"{cls.level}\"")  # fmt: skip
+    fields = _control_registry.law_fields(law)
+    params: dict[str, Any] = {}
+    for name in sorted(t.data):
+        if name not in fields:
+            raise t.error(name, f'is not a parameter of law = "{law}" (its parameters: '
+                                f"{', '.join(fields) or 'none'}); remove it")  # fmt: skip
+        params[name] = t.data.pop(name)
+    for name, value in params.items():
+        try:
+            law_spec(law, {name: value})
+        except ValueError as e:
+            raise t.error(name, str(e)) from None
+    try:
+        law_spec(law, params)
+    except ValueError as e:  # a combination the spec refuses
+        raise t.error(sorted(params)[0] if params else "law", str(e)) from None
+    return ControllerConfig(law, level, params=MappingProxyType(params))
+
+
 def _controller(t: _Table, platform: PlatformConfig) -> ControllerConfig:
-    law = t.string("law", choices=CONTROL_LAWS)
+    # the registry as it is now, so that a law registered after this module's import counts
+    law = t.string("law", choices=tuple(_control_registry.FEEDBACK_LAWS))
+    if _control_registry.feedback_law(law).standalone():
+        return _standalone_controller(t, law)
     level = t.string("level", "velocity", choices=CONTROL_LEVELS)
     given = set(t.data)
     accel_law = t.string("accel_law", "cascaded", choices=ACCEL_LAWS)

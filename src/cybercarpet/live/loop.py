@@ -51,6 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cybercarpet import model as _m
+from cybercarpet.control import registry as _control_registry
 from cybercarpet.control.controllers import (
     Controller,
     Measurement,
@@ -69,8 +70,9 @@ from cybercarpet.live.operator import (
 from cybercarpet.live.recording import LogThread
 from cybercarpet.live.safety import Mode, OperatorResult, SafetyOutput, SafetySupervisor
 from cybercarpet.live.timing import Clock, FixedRateScheduler, MonotonicClock
-from cybercarpet.live.types import DriveCommand, PlatformState, TrackerSample
+from cybercarpet.live.types import DriveCommand, Limits, PlatformState, TrackerSample
 from cybercarpet.live.world import CycleRecorder, WorldEstimate, WorldOutput
+from cybercarpet.plant.profiles import PlatformProfile
 from cybercarpet.simulation import SimulationResult, summary_metrics
 
 __all__ = [
@@ -87,6 +89,7 @@ __all__ = [
     "VrOutput",
     "WorldEstimate",
     "build_controller",
+    "controller_platform",
     "send_operator_command",
 ]
 
@@ -100,27 +103,52 @@ STANDSTILL_RAD_S = 0.02
 
 
 # ---------------------------------------------------------------------------- controller
-def build_controller(cfg: ControllerConfig, rate_hz: float) -> Controller:
+def build_controller(cfg: ControllerConfig, rate_hz: float,
+                     platform: PlatformProfile | None = None) -> Controller:
     """The :class:`Controller` that the config's ``[controller]`` section describes, sampled
     at the loop rate (the sample time lives in the controller: it must be the loop's).
 
     Gains left out of the file are not passed, so the controller's own defaults apply.
     ``kw`` is the observer gain ``k_w`` of eqs. (14)-(15), ``wf_max`` the saturation of
-    the feedforward ``omega_f`` of eq. (13) (paper 1).
+    the feedforward ``omega_f`` of eq. (13) (paper 1).  A standalone law (``perceptual``,
+    ``mpc``) takes its ``params`` and ``platform`` (:func:`controller_platform`: the bounds it
+    respects by design).
 
     Raises:
         ValueError: a combination the core rejects (names the key).
     """
     g = dict(cfg.gains)
     try:
-        return controller_from_names(
+        return controller_from_names(  # type: ignore[return-value]
             cfg.law, rate_hz=rate_hz, k=g.get("k"), k_i=g.get("k_i"), deadzone=cfg.deadzone,
             feedforward=cfg.feedforward is not False, k_w=g.get("kw"),
             wf_max_rad_s=g.get("wf_max"), level=cfg.level, accel_law=cfg.accel_law,
-            K=(g.get("K1"), g.get("K2")),
+            K=(g.get("K1"), g.get("K2")), params=dict(cfg.params) or None,
+            platform=platform if _control_registry.feedback_law(cfg.law).standalone() else None,
         )  # fmt: skip
     except ValueError as exc:
         raise ValueError(f"controller: {exc}") from None
+
+
+def controller_platform(profile: PlatformProfile | None, limits: Limits) -> PlatformProfile:
+    """The platform a standalone law is built for in the live loop: the simulated platform's
+    profile (``[sim] platform``: its drives' lag and dead time, its tracker) with each bound the
+    tighter of the profile's and the supervisor's ``[limits]`` (which clip every command
+    anyway); for real drives, or the ideal profile, the supervisor's limits alone."""
+    import dataclasses
+
+    from cybercarpet.plant.profiles import DriveModel
+    from cybercarpet.plant.profiles import PlatformProfile as _Profile
+
+    bounds = {"v_max_m_s": limits.v_max_m_s, "a_max_m_s2": limits.a_max_m_s2,
+              "omega_max_rad_s": limits.omega_max_rad_s,
+              "eta_max_rad_s2": limits.eta_max_rad_s2}  # fmt: skip
+    if profile is None or profile.ideal:
+        return _Profile("limits", DriveModel(**bounds),
+                        description="the live supervisor's [limits]")  # fmt: skip
+    d = profile.drives
+    tight = {k: min(v, getattr(d, k)) for k, v in bounds.items()}
+    return dataclasses.replace(profile, drives=dataclasses.replace(d, **tight))
 
 
 def controller_kwargs_json(cfg: ControllerConfig) -> str:
@@ -144,7 +172,7 @@ def controller_config_from_json(text: str) -> ControllerConfig:
         law=d["law"], level=d.get("level", "velocity"), accel_law=d.get("accel_law", "cascaded"),
         gains=MappingProxyType(gains),
         deadzone=None if dz is None else (float(dz[0]), float(dz[1])),
-        feedforward=d.get("feedforward"),
+        feedforward=d.get("feedforward"), params=MappingProxyType(dict(d.get("params", {}))),
     )
 
 
