@@ -910,8 +910,10 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
     measured, with every channel) and their ``data`` handed to ``solve``
     (:func:`cybercarpet.optimal.optimum.solve_walk` unless a test gives another)."""
     walk, warm, rate_hz, platform, start, solve = job
-    if solve is None:
-        from cybercarpet.optimal.optimum import solve_walk as solve
+    if solve is None:  # written by another part of issue 8: looked up when first needed
+        import importlib
+
+        solve = importlib.import_module("cybercarpet.optimal.optimum").solve_walk
     datas = []
     for entry, cls in warm:
         if cls is not None:
