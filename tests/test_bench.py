@@ -97,7 +97,10 @@ def test_every_registered_law_is_an_entry_at_its_level():
     entries = B.default_entries()
     assert [e.law for e in entries] == [*FEEDBACK_LAWS, *ACCELERATION_LAWS]
     levels = {e.law: e.level for e in entries}
-    assert all(levels[n] == "velocity" for n in FEEDBACK_LAWS)
+    # a law's entry runs at the law's level: velocity for the papers' feedback laws, the
+    # law's own for a standalone one (mpc, perceptual), acceleration for paper 2's
+    assert all(levels[n] == FEEDBACK_LAWS[n].level for n in FEEDBACK_LAWS)
+    assert {FEEDBACK_LAWS[n].level for n in ("none", "iol", "sgn", "smooth")} == {"velocity"}
     assert all(levels[n] == "acceleration" for n in ACCELERATION_LAWS)
     # the papers' defaults: k = 1, K = diag(20, 20)
     assert dict(next(e for e in entries if e.law == "cascaded").gains) == {

@@ -286,9 +286,12 @@ def test_list_shows_every_scenario_and_law(capsys):
         "cascaded": "(20)",
         "backstepping": "(16)",
         "iol-integral": "",
+        "mpc": "docs/mpc.md",
+        "perceptual": "docs/perceptual.md",
     }
     for name in [*FEEDBACK_LAWS, *ACCELERATION_LAWS, "deadzone", "feedforward"]:
-        assert any(ln.split()[:1] == [name] and refs[name] in ln for ln in lines), name
+        # a law registered by a test of its own (none here) would have no reference to check
+        assert any(ln.split()[:1] == [name] and refs.get(name, "") in ln for ln in lines), name
 
 
 def test_cli_choices_match_the_core():

@@ -45,6 +45,7 @@ from cybercarpet.interfaces.common import (
     EXIT_OK,
     EXIT_USAGE,  # noqa: F401 - re-exported
     JSON_ERROR_KEYS,
+    JSON_SOLVER_KEYS,
     JSON_KEYS,
     PROG,
     UI,
@@ -139,7 +140,8 @@ def _simulate_epilog() -> str:
     keys = "\n".join(f"  {k:<{width}}  {doc}" for k, doc in JSON_KEYS)
     return (
         "JSON keys (--json on stdout, and DIR/metrics.json with --out; SI units):\n"
-        f"{keys}\n  {'platform':<{width}}  the --platform profile's name\n\n"
+        f"{keys}\n  {'platform':<{width}}  the --platform profile's name\n"
+        + "".join(f"  {k:<{width}}  {doc}\n" for k, doc in JSON_SOLVER_KEYS) + "\n"
         "A failed run (status diverged or singular) prints, with --json, an object with the\n"
         "keys scenario, law, controller, level, rate_hz, platform, status, "
         + ", ".join(k for k, _ in JSON_ERROR_KEYS)
@@ -194,6 +196,22 @@ def add_simulate(subparsers: Any, common: argparse.ArgumentParser) -> None:
         help="set the field NAME of the law's specification (repeatable; VALUE is a TOML "
         "value: a number, true/false, [a, b]; a bare word is a string), e.g. --param kd=4 "
         "for a standalone law; 'cybercarpet list' names the laws",
+    )
+    law.add_argument(
+        "--horizon",
+        type=float,
+        default=None,
+        metavar="S",
+        help="--law mpc: prediction horizon [s] (default 1.5; the same as --param "
+        "horizon_s=S)",
+    )
+    law.add_argument(
+        "--mpc-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="--law mpc: solver updates per second (default 50; the plan is applied at the "
+        "control rate in between; the same as --param mpc_rate_hz=HZ)",
     )
     law.add_argument(
         "--k",
@@ -379,6 +397,16 @@ def _validate_law(args: argparse.Namespace) -> None:
                     f"--param {name}: the law {args.law} has no parameter {name!r}; its "
                     f"parameters are {', '.join(fields) or 'none'}"
                 )
+    for option, value, name in (("--horizon", getattr(args, "horizon", None), "horizon_s"),
+                                ("--mpc-rate", getattr(args, "mpc_rate", None), "mpc_rate_hz")):
+        if value is None:
+            continue
+        if name not in _laws.law_fields(args.law):
+            raise UsageError(f"{option} is an option of --law mpc; the law {args.law} has no "
+                             f"{name}: leave it out")  # fmt: skip
+        if name in params:
+            raise UsageError(f"{option} and --param {name} say the same thing: give one")
+        params[name] = value
     args.params = params
     if spec.standalone():
         given = [o for o, v in (("--k", args.k), ("--ki", args.ki), ("--kw", args.kw),
@@ -605,6 +633,9 @@ def cmd_simulate(args: argparse.Namespace, ui: UI) -> int:
             ui.print(json.dumps({k: _json_safe(v) for k, v in failed.items()}))
         raise
     summary = _with_platform(simulation_summary(result, walker.name, args.law), result.platform)
+    solver = getattr(controller, "stats", None)
+    if solver is not None and callable(getattr(solver, "summary", None)):
+        summary["solver"] = {k: _json_safe(v) for k, v in solver.summary().items()}
     written = (
         _write_outputs(result, summary, args.out, ui, args.format) if args.out is not None else []
     )

@@ -57,6 +57,14 @@ JSON_KEYS: tuple[tuple[str, str], ...] = (
     ("warnings", "list of lines, one for each peak beyond physical sense (see below); "
                  "empty for a plausible run"),
 )  # fmt: skip
+#: Extra key of ``simulate --json`` for a law that solves an optimisation problem online
+#: (``mpc``): what its solver did.
+JSON_SOLVER_KEYS: tuple[tuple[str, str], ...] = (
+    ("solver", "--law mpc only: solves, solve_ms_median, solve_ms_p99, solve_ms_max (wall "
+               "time of each solve [ms]), deadline_misses (solves longer than one update "
+               "period), failures (solves whose plan was refused: the previous plan stayed in "
+               "force), fallback_cycles (cycles commanded by the bounded fallback law)"),
+)
 #: Extra keys of ``simulate --json`` when the run failed (status diverged or singular; the
 #: metrics keys are then absent).
 JSON_ERROR_KEYS: tuple[tuple[str, str], ...] = (
