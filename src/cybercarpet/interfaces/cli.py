@@ -8,6 +8,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
   optionally written to ``--out DIR`` (time series CSV, metrics JSON, plots);
 * ``reproduce --out DIR [--format png|pdf|svg]`` -- regenerate every figure of both papers
   and a report;
+* ``optimize SCENARIO`` -- the offline optimum of one walk (:mod:`.optimize`), summarised
+  and written as ``simulate`` does;
 * ``list`` -- the scenarios and the control laws with their equation numbers;
 * ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
@@ -66,6 +68,7 @@ from cybercarpet.interfaces.common import (
 )
 from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
 from cybercarpet.interfaces.operator_cli import add_operator
+from cybercarpet.interfaces.optimize import add_optimize
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -688,6 +691,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_list,
     add_convert_path,
     add_bench,
+    add_optimize,
     add_run,
     add_replay,
     add_config,
