@@ -38,8 +38,9 @@ OPTIMIZE_KEYS: tuple[tuple[str, str], ...] = (
                       "start kept' when no solve beat its start)"),
     ("solve_time_s", "wall-clock time of all IPOPT solves [s]"),
     ("iterations", "IPOPT iterations of all solves"),
-    ("objective", "IPOPT's objective at the plan kept (the cost on the model, plus the soft "
-                  "radius bound's penalty)"),
+    ("objective", "the cost on the optimiser's model at the plan kept (IPOPT's objective "
+                  "without the soft radius bound's penalty)"),
+    ("penalty", "the soft radius bound's penalty in IPOPT's objective"),
     ("warm_start", "the start that won: a controller's run, or 'cold'"),
 )  # fmt: skip
 
@@ -184,6 +185,7 @@ def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
     summary = _with_platform(simulation_summary(result, walker.name, "optimum"), platform.name)
     summary.update({"solver_status": res.solver_status, "solve_time_s": res.solve_time_s,
                     "iterations": res.iterations, "objective": res.objective,
+                    "penalty": res.penalty,
                     "warm_start": res.warm_start})  # fmt: skip
     written = _write_outputs(result, summary, args.out, ui, args.format) if args.out else []
     if args.json:

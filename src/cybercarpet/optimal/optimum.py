@@ -198,6 +198,7 @@ class _Problem:
     ubg: np.ndarray
     p: np.ndarray
     objective: Any  # z, p -> J (the start's own objective)
+    model_cost: Any  # z, p -> the model's cost, J without the radius penalty
     s0: np.ndarray
     bounds: Bounds
     r2_safe: float
@@ -330,7 +331,8 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
     # vec(P) is column-major: stage j of interval k, wst[k, :, j], at 8k + 2j
     p = np.transpose(wst, (0, 2, 1)).ravel()
     objective = ca.Function("J", [z, p_sym], [f])
-    return _Problem(solver, n, lbx, ubx, lbg, ubg, p, objective, s0, bounds,
+    model_cost = ca.Function("cost", [z, p_sym], [ca.sum2(l_k) / n])
+    return _Problem(solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0, bounds,
                     DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
 
 
@@ -414,8 +416,10 @@ class OptimumResult:
     """The optimum of one walk.
 
     - ``cost``: the benchmark's ``cost`` of the replay (:func:`felt_metrics` of ``data``);
-    - ``objective``: IPOPT's objective at the plan kept (the model's ``sum h L / T`` plus the
-      radius penalty, zero when the walker stays within the safe radius);
+    - ``objective``: the model's cost ``sum h L / T`` at the plan kept, IPOPT's objective
+      without the radius penalty; ``penalty``: that penalty (``rho`` times the time-mean
+      slack: of the order of IPOPT's tolerance times ``rho`` while the walker stays within
+      the safe radius, since an interior-point method keeps the slacks a hair above 0);
     - ``solver_status``: IPOPT's return status of the solve kept (``"warm start kept"`` when
       IPOPT ended above the start's own objective and the start's trajectory was kept);
     - ``solve_time_s``, ``iterations``: of all the solves together (one per start);
@@ -437,6 +441,7 @@ class OptimumResult:
     a: np.ndarray = field(repr=False)
     eta: np.ndarray = field(repr=False)
     build_time_s: float = 0.0
+    penalty: float = 0.0
 
     @property
     def data(self) -> dict[str, np.ndarray]:
@@ -526,6 +531,8 @@ def solve_walk(
         if s_w.start_objective < objective:
             z, objective, status = z_w, s_w.start_objective, "warm start kept"
             best = s_w
+    model_cost = float(prob.model_cost(z, prob.p))
+    penalty = objective - model_cost
     _, U = _unpack(prob, z)
     lo, hi = prob.lbx[NX * (n + 1):NX * (n + 1) + NU * n], prob.ubx[NX * (n + 1):NX * (n + 1)
                                                                    + NU * n]  # fmt: skip
@@ -536,7 +543,7 @@ def solve_walk(
     replay = simulate(walker, plan, n / float(rate_hz), start, platform=lag_free(profile))
     cost = float(felt_metrics(replay.data)["cost"])
     return OptimumResult(
-        cost=cost, objective=objective, solver_status=status,
+        cost=cost, objective=model_cost, penalty=penalty, solver_status=status,
         solve_time_s=float(sum(s.time_s for s in solves)),
         iterations=int(sum(max(s.iterations, 0) for s in solves)), warm_start=best.name,
         starts=tuple((s.name, s.start_objective, s.objective, s.status, s.iterations, s.time_s)
