@@ -127,6 +127,7 @@ def catalogue() -> list[tuple[str, str]]:
     ]
 
 
-# the papers' laws register themselves on import (at the end: specs imports register)
+# the laws register themselves on import (at the end: their modules import register); the
+# papers' laws (specs) come first -- predictive imports specs -- then the MPC
+from cybercarpet.control import predictive as _predictive  # noqa: E402,F401
 from cybercarpet.control import specs as _papers_laws  # noqa: E402,F401
-from cybercarpet.control import predictive as _predictive  # noqa: E402,F401  (the MPC)

@@ -47,8 +47,8 @@ from cybercarpet.interfaces.common import (
     EXIT_OK,
     EXIT_USAGE,  # noqa: F401 - re-exported
     JSON_ERROR_KEYS,
-    JSON_SOLVER_KEYS,
     JSON_KEYS,
+    JSON_SOLVER_KEYS,
     PROG,
     UI,
     CLIError,
