@@ -25,7 +25,8 @@ from cybercarpet.optimal import optimum as O
 from cybercarpet.optimal.model import Bounds
 from cybercarpet.plant.profiles import PROTOTYPE, DriveModel, PlatformProfile
 from cybercarpet.scenarios import get_scenario
-from cybercarpet.simulation import simulate_batch
+from cybercarpet.control.controllers import Controller
+from cybercarpet.simulation import simulate, simulate_batch
 
 RATE_HZ = 50.0
 DURATION_S = 4.0
@@ -115,19 +116,27 @@ def test_warm_start_is_never_worse_than_its_run(walk, warm, solved):
     assert stopped.cost <= min(costs.values()) * (1 + 1e-5)
 
 
-def test_optimum_is_below_every_paper_law(walk, solved):
-    """No controller beats the optimum: every compiled paper law (defaults) on the same walk
-    and grid, on the lag-free bounded profile (the optimum's own) and on the prototype (lag,
-    dead time, tracker noise) -- both are feasible points of the same problem."""
-    ctls = [e.controller(RATE_HZ) for e in default_entries()]
+def test_optimum_is_below_every_controller(walk, solved):
+    """No controller beats the optimum: every registered law (defaults) on the same walk and
+    grid -- the compiled paper laws in one batch, the standalone laws (mpc, perceptual) one by
+    one -- on the lag-free bounded profile (the optimum's own) and on the prototype (lag, dead
+    time, tracker noise): both are feasible points of the same problem."""
+    entries = default_entries()
     for platform in (O.lag_free("prototype"), PROTOTYPE):
-        res = simulate_batch(walk, ctls, START, DURATION_S, platform=platform, record=True)
+        ctls = [e.controller(RATE_HZ, platform) for e in entries]
+        compiled = [c for c in ctls if isinstance(c, Controller)]
+        res = simulate_batch(walk, compiled, START, DURATION_S, platform=platform, record=True)
         assert res.records is not None
-        for i, ctl in enumerate(ctls):
-            if res.singular[i] or res.diverged[i]:
-                continue
-            c = felt_metrics(res.records[i])["cost"]
-            assert solved.cost < c, (platform.name, ctl.describe(), c)
+        costs = {c.describe(): felt_metrics(r)["cost"] for i, (c, r) in
+                 enumerate(zip(compiled, res.records, strict=True))
+                 if not (res.singular[i] or res.diverged[i])}  # fmt: skip
+        for c in ctls:
+            if not isinstance(c, Controller):
+                run = simulate(walk, c, DURATION_S, START, platform=platform)
+                costs[c.describe()] = felt_metrics(run.data)["cost"]
+        assert len(costs) >= len(ctls) - 2  # the decoupling laws may meet their singularity
+        for name, c in costs.items():
+            assert solved.cost < c, (platform.name, name, c)
 
 
 def test_cold_start_solves():
