@@ -37,6 +37,10 @@ INPUT_CLAMP = 1.0e3
 #: accelerates at 20 m/s^2): keeps the state finite under any finite input.
 VW_CLAMP_M_S = 10.0
 AW_CLAMP_M_S2 = 20.0
+#: The speed [m/s] of the belt's reference b below which the turntable stops aligning (P7).
+RHO_M_S = 0.02
+#: The walker's speed [m/s] from which the lateral gain is fully ``k_lateral`` (P4).
+WALKING_M_S = 0.5
 #: Consecutive rejected tracker samples after which the observer restarts on the measurement.
 MAX_REJECTED = 12
 
@@ -110,6 +114,15 @@ class PerceptualLaw(FeedbackSpec):
         if self.brake_full_m_s2 <= self.brake_on_m_s2:
             raise ValueError(f"{owner}.brake_full_m_s2 ({self.brake_full_m_s2:g}) must exceed "
                              f"brake_on_m_s2 ({self.brake_on_m_s2:g})")  # fmt: skip
+
+    def alignment_radius_m(self) -> float:
+        """``R*`` of docs/perceptual.md, Sect. 4 (L2): for a standing walker further out, a
+        small misalignment of the belt's axis decays (``2 k_turn rho(R) > k_sagittal``);
+        inf if ``k_turn`` is too small for that anywhere."""
+        rho = self.k_sagittal / (2.0 * self.k_turn)
+        if rho >= 1.0:
+            return math.inf
+        return RHO_M_S * rho / (self.k_sagittal * (1.0 - rho))
 
     def build(  # type: ignore[override]
         self,
@@ -223,8 +236,10 @@ class PerceptualController:
             vwy += h * awy
             ex, ey = xm - qx, ym - qy
             lam = g.observer_rad_s
-            if math.hypot(ex, ey) <= g.gate_m + 3.0 * h * (math.hypot(vwx, vwy) + 1.0) \
-                    or rejected >= MAX_REJECTED:
+            if (
+                math.hypot(ex, ey) <= g.gate_m + 3.0 * h * (math.hypot(vwx, vwy) + 1.0)
+                or rejected >= MAX_REJECTED
+            ):
                 if rejected >= MAX_REJECTED:  # lost: restart on the measurement
                     qx, qy, ex, ey = xm, ym, 0.0, 0.0
                 b1 = min(3.0 * lam * h, 1.0)
@@ -267,12 +282,16 @@ class PerceptualController:
         ex, ey = x - rx, y - ry
         es = ex * ux + ey * uy
         el = ex * nx + ey * ny
-        pdx = -(g.k_sagittal * es * ux + g.k_lateral * el * nx)
-        pdy = -(g.k_sagittal * es * uy + g.k_lateral * el * ny)
-        # the carpet must carry the walker at p' - V_w; the belt moves it at -v e(theta)
-        # (carpet velocity -v e(theta) + omega [y, -x], eq. (3)): b = v e(theta) wanted
-        bx = fx - pdx + w * y
-        by = fy - pdy - w * x
+        # (a standing walker has no sagittal direction: the lateral gain fades in with speed,
+        # so that K = k_sagittal I at rest and the alignment (P7) has a fixed target)
+        k_lat = g.k_sagittal + min(speed / WALKING_M_S, 1.0) * (g.k_lateral - g.k_sagittal)
+        pdx = -(g.k_sagittal * es * ux + k_lat * el * nx)
+        pdy = -(g.k_sagittal * es * uy + k_lat * el * ny)
+        # the carpet must move at p'_des - V_w under the walker; the belt moves it at
+        # -v e(theta) (eq. (3); the turntable's own omega [y, -x] is left out: it is small
+        # where omega is kept small, and leaving it out keeps the alignment (P7) stable)
+        bx = fx - pdx
+        by = fy - pdy
         # --- (P6) belt: velocity reference along its axis, smooth comfort saturation ------
         v_ref = _clip(bx * cth + by * sth, -self.v_max, self.v_max)
         a = _soft(g.k_belt * (v_ref - v), g.a_comfort_m_s2)
@@ -281,7 +300,7 @@ class PerceptualController:
         delta = 0.0
         if bn > 0.0:
             delta = math.remainder(math.atan2(by, bx) - th, math.pi)  # belt runs both ways
-        rho = bn / (bn + 0.1)  # no turning for a walker standing at the centre
+        rho = bn / (bn + RHO_M_S)  # no turning for a walker standing at the centre
         w_ref = _soft(g.k_turn * rho * delta, self.omega_cap)
         eta = g.k_eta * (w_ref - w)
         # --- (P9) the bounds, by construction -------------------------------------------

@@ -100,5 +100,5 @@ def catalogue() -> list[tuple[str, str]]:
 
 
 # the papers' laws register themselves on import (at the end: specs imports register)
-from cybercarpet.control import specs as _papers_laws  # noqa: E402,F401
 from cybercarpet.control import perceptual as _perceptual  # noqa: E402,F401
+from cybercarpet.control import specs as _papers_laws  # noqa: E402,F401
