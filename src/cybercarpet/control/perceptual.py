@@ -82,19 +82,21 @@ class PerceptualLaw(FeedbackSpec):
     gently it returns to the centre), ``ref_max_m`` (how far it may go).
     """
 
+    # defaults measured (coordinate descent on cost ratios to the best paper law, realistic
+    # suite seed 0, prototype profile, 250 Hz; docs/perceptual.md, Sect. 6)
     k_sagittal: float = 0.5
-    k_lateral: float = 0.5
-    k_belt: float = 1.5
-    k_turn: float = 1.0
-    a_comfort_m_s2: float = 1.0
-    omega_comfort_rad_s: float = 0.5
+    k_lateral: float = 0.12
+    k_belt: float = 2.1
+    k_turn: float = 0.7
+    a_comfort_m_s2: float = 2.0
+    omega_comfort_rad_s: float = 2.0
     k_eta: float = 4.0
-    observer_rad_s: float = 6.0
+    observer_rad_s: float = 24.0
     gate_m: float = 0.15
-    brake_on_m_s2: float = 0.3
-    brake_full_m_s2: float = 0.8
-    k_follow: float = 3.0
-    k_return: float = 0.3
+    brake_on_m_s2: float = 0.85
+    brake_full_m_s2: float = 2.3
+    k_follow: float = 0.75
+    k_return: float = 0.8
     ref_max_m: float = 1.2
 
     name: ClassVar[str] = "perceptual"
