@@ -286,6 +286,7 @@ def test_list_shows_every_scenario_and_law(capsys):
         "cascaded": "(20)",
         "backstepping": "(16)",
         "iol-integral": "",
+        "perceptual": "docs/perceptual.md",
     }
     for name in [*FEEDBACK_LAWS, *ACCELERATION_LAWS, "deadzone", "feedforward"]:
         assert any(ln.split()[:1] == [name] and refs[name] in ln for ln in lines), name

@@ -148,7 +148,8 @@ def test_a_registered_law_reaches_the_command_line(py_law, capsys):
 
 
 def test_the_registry_is_the_one_list_of_laws():
-    assert tuple(registry.FEEDBACK_LAWS) == ("none", "iol", "iol-integral", "sgn", "smooth")
+    assert tuple(registry.FEEDBACK_LAWS) == ("none", "iol", "iol-integral", "sgn", "smooth",
+                                             "perceptual")  # fmt: skip
     assert tuple(registry.ACCELERATION_LAWS) == ("cascaded", "backstepping")
     assert config.CONTROL_LAWS == tuple(registry.FEEDBACK_LAWS) == cli.LAW_CHOICES
     assert config.ACCEL_LAWS == tuple(registry.ACCELERATION_LAWS) == cli.ACCEL_LAW_CHOICES
@@ -191,7 +192,7 @@ def test_importing_the_registry_compiles_nothing():
             "print(len(r.FEEDBACK_LAWS), 'numba' in sys.modules)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()  # fmt: skip
-    assert out == ["5", "False"]
+    assert out == ["6", "False"]
 
 
 def test_feedforward_block_is_a_registered_building_block():

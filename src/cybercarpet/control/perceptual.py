@@ -78,7 +78,8 @@ class PerceptualLaw(FeedbackSpec):
     bandwidth (triple pole) of the velocity/acceleration observer (P1); ``gate_m``, the
     innovation beyond which a tracker sample is an outlier; the moving reference (P5):
     ``brake_on_m_s2`` / ``brake_full_m_s2`` (sagittal deceleration where it starts / fully
-    follows the walker), ``k_follow`` [1/s] (how fast it follows), ``k_return`` [1/s] (how
+    follows the walker), ``brake_hold_s`` (how long the gate stays open after the walker
+    stopped braking), ``k_follow`` [1/s] (how fast it follows), ``k_return`` [1/s] (how
     gently it returns to the centre), ``ref_max_m`` (how far it may go).
     """
 
@@ -95,6 +96,7 @@ class PerceptualLaw(FeedbackSpec):
     gate_m: float = 0.15
     brake_on_m_s2: float = 0.85
     brake_full_m_s2: float = 2.3
+    brake_hold_s: float = 0.4
     k_follow: float = 0.75
     k_return: float = 0.8
     ref_max_m: float = 1.2
@@ -143,7 +145,8 @@ class PerceptualState(NamedTuple):
     """The law's state (all SI, absolute frame): the observer's position ``p_hat`` at the
     last tracker sample ``t_s``, walker velocity ``vw`` and acceleration ``aw`` estimates
     (P1); the sagittal direction ``u`` (P3); the moving reference ``r`` (P5); control steps
-    since the last tracker sample; rejected samples in a row; started (0/1)."""
+    since the last tracker sample; rejected samples in a row; started (0/1); the moving
+    reference's gate (P5, 0..1)."""
 
     t_s: float = -math.inf
     px: float = 0.0
@@ -159,6 +162,7 @@ class PerceptualState(NamedTuple):
     since: int = 0
     rejected: int = 0
     started: int = 0
+    gate: float = 0.0
 
 
 class PerceptualController:
@@ -220,8 +224,8 @@ class PerceptualController:
         w = _clip(meas.omega_rad_s, -c, c)
         cth, sth = math.cos(th), math.sin(th)
 
-        (t_s, px, py, vwx, vwy, awx, awy, ux, uy, rx, ry, since, rejected,
-         started) = state  # fmt: skip
+        (t_s, px, py, vwx, vwy, awx, awy, ux, uy, rx, ry, since, rejected, started,
+         gate) = state  # fmt: skip
         # --- (P1) observer of the walker's intended velocity and acceleration -------------
         new = math.isfinite(t) and (not started or t > t_s)
         if new and not started:
@@ -274,7 +278,9 @@ class PerceptualController:
         nx, ny = -uy, ux
         # --- (P5) the moving reference: follows the walker while it brakes ----------------
         brake = -(awx * ux + awy * uy)
-        gate = _clip((brake - g.brake_on_m_s2) / (g.brake_full_m_s2 - g.brake_on_m_s2), 0.0, 1.0)
+        raw = _clip((brake - g.brake_on_m_s2) / (g.brake_full_m_s2 - g.brake_on_m_s2), 0.0, 1.0)
+        # held for about brake_hold_s: the belt is still slowing down after the walker stood
+        gate = max(raw, gate * (1.0 - min(dt / g.brake_hold_s, 1.0)))
         kf = min(dt * gate * g.k_follow, 1.0)
         kb = min(dt * (1.0 - gate) * g.k_return, 1.0)
         rx += kf * (x - rx) - kb * rx
@@ -309,7 +315,7 @@ class PerceptualController:
         a = _bounded_rate(a, v, self.a_max, self.v_max, dt)
         eta = _bounded_rate(eta, w, self.eta_max, self.w_max, dt)
         new_state = PerceptualState(t_s, px, py, vwx, vwy, awx, awy, ux, uy, rx, ry,
-                                    since + 1, rejected, started)  # fmt: skip
+                                    since + 1, rejected, started, gate)  # fmt: skip
         cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, _finite(v_ref), _finite(w_ref),
                       _finite(vwx), _finite(vwy), 0.0)  # fmt: skip
         return cmd, new_state
