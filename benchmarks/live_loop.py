@@ -5,6 +5,7 @@ Usage (from the repository root)::
     python -m benchmarks.live_loop                 # 60 s at 500 Hz and 60 s at 1 kHz
     python -m benchmarks.live_loop --seconds 10    # shorter
     python -m benchmarks.live_loop --json out.json
+    python -m benchmarks.live_loop --rates 250 --laws smooth mpc   # the MPC against smooth
 
 Each rate runs the real loop against the end-to-end rig of ``tests/live/test_end_to_end.py``:
 the UDP JSON tracker emulator on its own thread (walker physics driven by the drives' actual
@@ -27,6 +28,10 @@ Figures per rate:
   computed from that sample.  Loopback delivery is tens of microseconds, so this is, in
   effect, from the packet's arrival; it includes the wait for the next cycle's poll and the
   one cycle during which the supervisor judges a sample before the controller uses it.
+
+With ``--laws``, each law runs the same rig in turn at each rate (the MPC with its solver on a
+thread beside the cycle, as ``cybercarpet run`` starts it): the jitter of the MPC's loop
+against the smooth law's, in the same run, against the same empty-cycle baseline.
 
 Shared machines are noisy: compare the ratios, and the load average printed with them.
 """
@@ -72,13 +77,41 @@ def baseline_jitter(rate_hz: float, seconds: float) -> dict[str, float]:
             "overruns": s.overruns, "skipped": s.skipped, "cycles": len(a)}
 
 
-def bare_step_time(rate_hz: float, n: int = 20_000) -> dict[str, float]:
-    """``Controller.step`` in a tight loop, nothing else running."""
-    from cybercarpet.control.controllers import Measurement
-    from cybercarpet.live.config import load_config
-    from cybercarpet.live.loop import build_controller
+def _config(law: str) -> Any:
+    """The default configuration with ``[controller] law`` = ``law`` (a standalone law such as
+    ``mpc`` at its own level, acceleration)."""
+    from importlib import resources
 
-    ctl = build_controller(load_config(None).controller, rate_hz)
+    from cybercarpet.control.registry import feedback_law
+    from cybercarpet.live.config import load_config
+
+    text = (resources.files("cybercarpet") / "data" / "default-live.toml").read_text("utf-8")
+    text = text.replace('law = "smooth"', f'law = "{law}"', 1)
+    text = text.replace('level = "velocity"', f'level = "{feedback_law(law).level}"', 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "live.toml"
+        path.write_text(text, encoding="utf-8")
+        return load_config(path)
+
+
+def _controller(law: str, rate_hz: float) -> Any:
+    """The loop's controller for ``law``, as ``cybercarpet run`` builds it (a standalone law
+    within the supervisor's limits; an MPC solving in the background, as the loop starts it)."""
+    from cybercarpet.live.loop import build_controller, controller_platform
+
+    cfg = _config(law)
+    return cfg, build_controller(cfg.controller, rate_hz, controller_platform(None, cfg.limits))
+
+
+def bare_step_time(rate_hz: float, law: str = "smooth", n: int = 20_000) -> dict[str, float]:
+    """The controller's ``step`` in a tight loop, nothing else running (an MPC with its solver
+    in the background, as in the loop)."""
+    from cybercarpet.control.controllers import Measurement
+
+    _cfg, ctl = _controller(law, rate_hz)
+    start = getattr(ctl, "start_background", None)
+    if callable(start):
+        start()
     state = ctl.initial_state()
     times = np.empty(n)
     for i in range(n):
@@ -86,23 +119,25 @@ def bare_step_time(rate_hz: float, n: int = 20_000) -> dict[str, float]:
         t = time.perf_counter()
         _cmd, state = ctl.step(state, m)
         times[i] = time.perf_counter() - t
+    close = getattr(ctl, "close", None)
+    if callable(close):
+        close()
     return {"p50": _pct(times, 50), "p99": _pct(times, 99)}
 
 
-def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
+def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth") -> dict[str, Any]:
     """The loop on the end-to-end rig for ``seconds`` at ``rate_hz``."""
-    from cybercarpet.live.config import load_config
     from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
-    from cybercarpet.live.loop import LiveLoop, build_controller, log_metadata
+    from cybercarpet.live.loop import LiveLoop, log_metadata
     from cybercarpet.live.safety import SafetySupervisor
     from cybercarpet.live.sim import DEFAULT_SIM_START, TrackerEmulator, drive_source
     from cybercarpet.live.tracker.udp_json import UdpJsonTracker, UdpJsonTrackerConfig
     from cybercarpet.live.vr_out import VrOutConfig, VrPublisher
     from cybercarpet.scenarios import get_scenario
 
-    cfg = load_config(None)  # the default limits, as the e2e rig
+    cfg, controller = _controller(law, rate_hz)  # the default limits, as the e2e rig
     lim = cfg.limits
     can_cfg = Cia402Config(
         interface="virtual", channel=channel, belt_node_id=1, turntable_node_id=2,
@@ -111,7 +146,6 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
         response_timeout_s=0.05, state_timeout_s=0.5, drive_watchdog_s=0.1,
         belt_quick_stop_decel_m_s2=lim.a_max_m_s2,
         turntable_quick_stop_decel_rad_s2=lim.eta_max_rad_s2)
-    controller = build_controller(cfg.controller, rate_hz)
     safety = dataclasses.replace(cfg.safety_config(), dt_s=1.0 / rate_hz)
     walker = get_scenario("square")
     with tempfile.TemporaryDirectory() as tmp, \
@@ -138,6 +172,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str) -> dict[str, Any]:
         raise RuntimeError(f"tracker emulator failed: {emulator.error!r}")
     late = result.lateness_s
     return {
+        "law": law,
         "rate_hz": rate_hz,
         "seconds": seconds,
         "cycles": result.cycles,
@@ -196,7 +231,7 @@ def report(results: list[dict[str, Any]]) -> str:
         s = r["bare_step_s"]
         j = r["jitter_s"]
         lines += [
-            f"{r['rate_hz']:g} Hz, {r['seconds']:g} s: {r['cycles']} cycles, "
+            f"{r['law']}, {r['rate_hz']:g} Hz, {r['seconds']:g} s: {r['cycles']} cycles, "
             f"{r['overruns']} overruns ({100 * r['overruns'] / max(1, r['cycles']):.1f} %), "
             f"{r['skipped']} skipped; ended {r['final_mode']}"
             + (f"; faults: {r['faults']}" if r["faults"] else ""),
@@ -230,6 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline-seconds", type=float, default=None,
                    help="empty-cycle baseline per rate (default: a quarter of --seconds, at "
                         "least 5 s)")
+    p.add_argument("--laws", nargs="+", default=["smooth"],
+                   help="[controller] laws to run, one after the other at each rate, e.g. "
+                        "'smooth mpc' for the MPC's jitter against the smooth law's (smooth)")
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = p.parse_args(argv)
     if not (args.seconds > 0):
@@ -239,14 +277,15 @@ def main(argv: list[str] | None = None) -> int:
     for i, rate in enumerate(args.rates):
         print(f"{rate:g} Hz: empty-cycle baseline {base_s:g} s ...", file=sys.stderr)
         baseline = baseline_jitter(rate, base_s)
-        bare = bare_step_time(rate)
         bare_sup = bare_supervisor_time(rate)
-        print(f"{rate:g} Hz: loop on the rig {args.seconds:g} s ...", file=sys.stderr)
-        r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}")
-        r["baseline_jitter_s"] = baseline
-        r["bare_step_s"] = bare
-        r["bare_supervisor_s"] = bare_sup
-        results.append(r)
+        for j, law in enumerate(args.laws):
+            bare = bare_step_time(rate, law)
+            print(f"{rate:g} Hz: {law} loop on the rig {args.seconds:g} s ...", file=sys.stderr)
+            r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}", law)
+            r["baseline_jitter_s"] = baseline
+            r["bare_step_s"] = bare
+            r["bare_supervisor_s"] = bare_sup
+            results.append(r)
     text = report(results)
     print(text)
     if args.json is not None:

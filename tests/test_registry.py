@@ -149,7 +149,7 @@ def test_a_registered_law_reaches_the_command_line(py_law, capsys):
 
 def test_the_registry_is_the_one_list_of_laws():
     assert tuple(registry.FEEDBACK_LAWS) == ("none", "iol", "iol-integral", "sgn", "smooth",
-                                             "perceptual")  # fmt: skip
+                                             "perceptual", "mpc")  # fmt: skip
     assert tuple(registry.ACCELERATION_LAWS) == ("cascaded", "backstepping")
     assert config.CONTROL_LAWS == tuple(registry.FEEDBACK_LAWS) == cli.LAW_CHOICES
     assert config.ACCEL_LAWS == tuple(registry.ACCELERATION_LAWS) == cli.ACCEL_LAW_CHOICES
@@ -187,12 +187,13 @@ def test_registering_checks_the_entry():
 
 
 def test_importing_the_registry_compiles_nothing():
-    """The registry is numba-free: the CLI's --help and the live config read it cheaply."""
+    """The registry is numba- and CasADi-free: the CLI's --help and the live config read it
+    cheaply (the MPC imports its solver only when it is built)."""
     code = ("import sys, cybercarpet.control.registry as r, cybercarpet.interfaces.cli; "
-            "print(len(r.FEEDBACK_LAWS), 'numba' in sys.modules)")  # fmt: skip
+            "print(len(r.FEEDBACK_LAWS), 'numba' in sys.modules, 'casadi' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()  # fmt: skip
-    assert out == ["6", "False"]
+    assert out == ["7", "False", "False"]
 
 
 def test_feedforward_block_is_a_registered_building_block():

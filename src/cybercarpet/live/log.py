@@ -58,6 +58,7 @@ _INT = "integer"
 _BOOL = "boolean"
 _STR = "string"
 _STRS = "string[]"
+_NUMS = "number[]"
 _COUNTERS = "counters"
 
 #: Channel topic -> field name -> (kind, description).  Kinds: number, integer, boolean,
@@ -120,6 +121,20 @@ CHANNELS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
         "message": (_STR, "human-readable description"),
         "run_s": (_NUM, "time since the run started (the start of the loop's cycle grid), s"),
     }),
+    "/solver": MappingProxyType({
+        "plan_t0_s": (_NUM, "measurement time of the update the plan was computed from, s"),
+        "solve_ms": (_NUM, "wall time of the solve, ms"),
+        "status": (_STR, "the solver's return status"),
+        "solves": (_INT, "solves so far"),
+        "deadline_misses": (_INT, "solves so far that took longer than one update period"),
+        "failures": (_INT, "solves so far whose plan was refused (previous plan in force)"),
+        "fallback_cycles": (_INT, "cycles so far commanded by the bounded fallback law"),
+        "predicted_t_s": (_NUMS, "times of the predicted trajectory from plan_t0_s, s"),
+        "predicted_x_m": (_NUMS, "predicted walker x, m"),
+        "predicted_y_m": (_NUMS, "predicted walker y, m"),
+        "predicted_v_m_s": (_NUMS, "predicted belt velocity, m/s"),
+        "predicted_omega_rad_s": (_NUMS, "predicted turntable rate, rad/s"),
+    }),
     "/counters": MappingProxyType({
         "source": (_STR, "whose counters: tracker (the tracker source's own), ..."),
         "counters": (_COUNTERS, "its cumulative counters at the end of the run"),
@@ -128,6 +143,7 @@ CHANNELS: Mapping[str, Mapping[str, tuple[str, str]]] = MappingProxyType({
 
 #: Fields that every message of a channel must carry (the others may be omitted).
 _REQUIRED: Mapping[str, tuple[str, ...]] = MappingProxyType({
+    "/solver": ("plan_t0_s", "status"),
     "/events": ("kind", "message"),
     "/safety": ("mode",),
     "/counters": ("source", "counters"),
@@ -139,6 +155,7 @@ _KIND_SCHEMA: dict[str, dict[str, Any]] = {
     _BOOL: {"type": "boolean"},
     _STR: {"type": "string"},
     _STRS: {"type": "array", "items": {"type": "string"}},
+    _NUMS: {"type": "array", "items": {"type": "number"}},
     _COUNTERS: {
         "type": "object",
         "properties": {name: {"type": "integer", "minimum": 0} for name in COUNTER_NAMES},
@@ -306,6 +323,13 @@ class LogWriter:
             elif k == _STR:
                 if not isinstance(value, str):
                     raise ValueError(f"{topic}.{name} must be a str, got {value!r}")
+            elif k == _NUMS:
+                if isinstance(value, str) or not all(
+                        isinstance(v, Real) and not isinstance(v, bool) and math.isfinite(v)
+                        for v in value):
+                    raise ValueError(f"{topic}.{name} must be a sequence of finite numbers, "
+                                     f"got {value!r}")
+                value = [float(v) for v in value]
             elif k == _STRS:
                 if isinstance(value, str) or not all(isinstance(v, str) for v in value):
                     raise ValueError(f"{topic}.{name} must be a sequence of str, got {value!r}")

@@ -324,6 +324,9 @@ class LiveLoop:
         self.sent_after_sample: list[tuple[float, float]] = []
         self._latency_stamp = _NAN
         self._logq: LogThread | None = None
+        #: a controller that solves an optimisation online (mpc) reports each solve for the
+        #: log's /solver channel (None: it does not)
+        self._solver_record = getattr(self.controller, "solver_record", None)
         self._frozen = False
         self.log_backlog_max = 0
         self._prev_start = _NAN  # start of the previous cycle (gap detection)
@@ -383,6 +386,9 @@ class LiveLoop:
         try:
             # everything slow comes before enable(): the drives' RPDO watchdog starts then
             self.warm_up()
+            start_background = getattr(self.controller, "start_background", None)
+            if callable(start_background):  # mpc: its solves run beside the cycle, never in it
+                start_background()
             if self.log is not None:
                 self._logq = LogThread(self.log)
             gc.collect()
@@ -580,6 +586,10 @@ class LiveLoop:
         x, y = (meas.x_m, meas.y_m) if meas is not None else (_x, _y)
         self._logq.put(("cycle", now, sample, out, state, ctl.v_cmd_m_s, ctl.omega_cmd_rad_s,
                         meas.t_s if meas is not None else _NAN, x, y, tw, d))
+        if self._solver_record is not None:
+            record = self._solver_record()
+            if record is not None:
+                self._logq.put(("solver", now, record))
 
     def _log_event(self, t_s: float, kind: str, message: str) -> None:
         if self._logq is not None:
@@ -729,6 +739,12 @@ class LiveLoop:
             self.platform.close()  # quick stop, wait for standstill, disable, release
         except Exception as exc:  # noqa: BLE001
             errors.append(f"closing the drives: {exc!r}")
+        close_controller = getattr(self.controller, "close", None)
+        if callable(close_controller):  # e.g. the MPC's solver thread
+            try:
+                close_controller()
+            except Exception as exc:  # noqa: BLE001
+                errors.append(f"closing the controller: {exc!r}")
         if self._logq is not None:  # never raises: a failed log is reported, not a fault
             logq = self._logq
             logq.put(("events", self.supervisor.drain_events()))

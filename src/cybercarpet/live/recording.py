@@ -104,10 +104,12 @@ class LogThread:
                     self.cycles_written += 1
                 elif kind == "events":
                     log.write_events(item[1])
+                elif kind == "solver":
+                    log.write("/solver", item[1], item[2])
                 else:
                     log.write_event(item[1], item[2], item[3])
             except BaseException as exc:  # noqa: BLE001 - reported by summary(), not raised
-                self.error_at_s = item[1] if kind in ("cycle", "event") else math.nan
+                self.error_at_s = item[1] if kind in ("cycle", "event", "solver") else math.nan
                 if kind == "cycle":
                     self.cycles_lost += 1
                 self.error = exc

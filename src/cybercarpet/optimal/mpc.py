@@ -364,11 +364,42 @@ class MpcController:
         self.preview = preview
         #: the live loop's solver beside the cycle (None: solved within the step)
         self.background = _Background(self.problem) if background else None
+        self._reported = 0  # solves reported by solver_record
+
+    def start_background(self) -> None:
+        """Solve beside the cycle from now on (the live loop calls this before its first
+        cycle): ``step`` hands each update to a worker thread and returns at once, the plan
+        in force goes on until the new one arrives.  The figures gathered so far (the loop's
+        warm-up step) are reset."""
+        if self.background is None:
+            self.background = _Background(self.problem)
+        self.stats = SolveStats()
+        self._reported = 0
 
     def close(self) -> None:
         """Stop the background solver (a no-op without one)."""
         if self.background is not None:
             self.background.close()
+
+    def solver_record(self) -> dict[str, Any] | None:
+        """The last plan adopted, once, for the live log's ``/solver`` channel (None when no
+        solve has ended since the last call): its time, solve time, status, the running
+        counts and the predicted trajectory."""
+        s = self.stats
+        n = len(s.solve_times_s)
+        if n == self._reported:
+            return None
+        self._reported = n
+        rec: dict[str, Any] = {"plan_t0_s": s.last_plan_t0_s, "solve_ms": 1e3 * s.solve_times_s[-1],
+                               "status": s.last_status, "solves": n,
+                               "deadline_misses": s.deadline_misses, "failures": s.failures,
+                               "fallback_cycles": s.fallback_cycles}  # fmt: skip
+        x = s.last_prediction
+        if x is not None:
+            rec.update(predicted_t_s=self.problem.tau.tolist(), predicted_x_m=x[:, _m.X].tolist(),
+                       predicted_y_m=x[:, _m.Y].tolist(), predicted_v_m_s=x[:, _m.V].tolist(),
+                       predicted_omega_rad_s=x[:, _m.W].tolist())  # fmt: skip
+        return rec
 
     @property
     def rate_hz(self) -> float:
