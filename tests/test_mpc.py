@@ -40,8 +40,8 @@ def test_spec_validates_and_names_the_field():
         MpcLaw(intervals=2.5)
     with pytest.raises(ValueError, match="update period"):
         MpcLaw(horizon_s=0.01, mpc_rate_hz=50.0)
-    with pytest.raises(ValueError, match="MpcLaw.k_w"):
-        MpcLaw(k_w=math.nan)
+    with pytest.raises(ValueError, match="MpcLaw.observer_rad_s"):
+        MpcLaw(observer_rad_s=math.nan)
     ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
     assert isinstance(ctl, StepController) and ctl.level == "acceleration"
     assert ctl.cycles_per_update == 5  # 250 Hz / 50 Hz
@@ -117,7 +117,7 @@ def test_a_failed_solve_keeps_the_previous_plan_then_falls_back_to_a_bounded_law
         assert math.isfinite(cmd.u0) and math.isfinite(cmd.u1)
     assert ctl.stats.failures == 2 and ctl.stats.fallback_cycles == before
     # once no plan covers the time, the fallback law commands, within the bounds
-    st3 = M.MpcState(obs=st2.obs, vhat=st2.vhat, cycle=st2.cycle)  # no plan
+    st3 = M.MpcState(est=st2.est, since=st2.since, cycle=st2.cycle)  # no plan
     cmd, _ = ctl.step(st3, meas[20])
     assert ctl.stats.fallback_cycles == before + 1
     assert abs(cmd.u0) <= PROTOTYPE.drives.a_max_m_s2
@@ -185,26 +185,35 @@ def test_warm_start_is_the_previous_plan_moved_in_time():
 
 
 def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
-    """The real-time iteration is SQP: iterated on one problem it reaches the NLP's
-    optimum, which IPOPT finds independently."""
+    """The real-time iteration is a Gauss-Newton SQP step: iterated on one problem it reaches
+    the NLP's optimum (a KKT point is its fixed point: the gradient and the constraints'
+    linearisation are exact), which IPOPT finds independently with the exact Hessian; and
+    the Gauss-Newton residuals are the objective's terms (their squares sum to it)."""
     import casadi as ca
 
     ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
     pr = ctl.problem
     meas = _measurements(1)[0]
     st = ctl._observe(ctl.initial_state(), meas)
-    st = M.replace(st, vhat=(1.0, 0.3))
+    st = M.replace(st, est=st.est._replace(vwx=1.0, vwy=0.3))
     z, p = ctl._problem_data(st, meas)
     args = dict(p=p, lbx=pr.lbx, ubx=pr.ubx, lbg=pr.lbg, ubg=pr.ubg)
+    objective = ca.Function("f", [pr.nlp["x"], pr.nlp["p"]], [pr.nlp["f"]])
     f = []
     for _ in range(60):
         z, status = pr.solve(z, p)
-        f.append(float(pr.solver(x0=z, **args)["f"]))
+        assert status == "Solve_Succeeded"
+        f.append(float(objective(z, p)))
     f_sqp = f[-1]
+    # the residuals' squares are the objective, less the soft radius bound's (linear) penalty
+    slack = z[pr.nx_all + pr.nu_all:]
+    r = np.asarray(pr.residuals(z, p)).ravel()
+    assert math.isclose(float(r @ r) + pr.radius_penalty * float(pr.h @ slack), f_sqp,
+                        rel_tol=1e-12)
     ip = ca.nlpsol("ip", "ipopt", pr.nlp, {"print_time": 0, "ipopt.print_level": 0,
                                            "ipopt.sb": "yes", "ipopt.tol": 1e-10})
     f_ip = float(ip(x0=pr.initial_guess(z[:5]), **args)["f"])
-    print(f"SQP objective after 1, 10, 30, 60 iterations: {f[0]:.9g} {f[9]:.9g} {f[29]:.9g} "
+    print(f"Gauss-Newton objective after 1, 10, 30, 60 iterations: {f[0]:.9g} {f[9]:.9g} {f[29]:.9g} "
           f"{f[59]:.9g}; IPOPT {f_ip:.9g}")
     assert math.isclose(f_sqp, f_ip, rel_tol=1e-6)
 

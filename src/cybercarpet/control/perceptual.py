@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 from cybercarpet.control.interface import Command, Measurement
 from cybercarpet.control.registry import register
 from cybercarpet.control.specs import FeedbackSpec
+from cybercarpet.estimation import MotionEstimate, _clamp2, motion_observer_update
 
 if TYPE_CHECKING:
     from cybercarpet.plant.profiles import PlatformProfile
@@ -33,16 +34,10 @@ __all__ = ["PerceptualController", "PerceptualLaw", "PerceptualState"]
 #: Inputs are clamped to this magnitude before any arithmetic (no platform is a kilometre
 #: wide or turns at 1000 rad/s): products of two inputs then stay finite (docs, Sect. 5).
 INPUT_CLAMP = 1.0e3
-#: The observer's estimates are held within these (a walker is neither 10 m/s fast nor
-#: accelerates at 20 m/s^2): keeps the state finite under any finite input.
-VW_CLAMP_M_S = 10.0
-AW_CLAMP_M_S2 = 20.0
 #: The speed [m/s] of the belt's reference b below which the turntable stops aligning (P7).
 RHO_M_S = 0.02
 #: The walker's speed [m/s] from which the lateral gain is fully ``k_lateral`` (P4).
 WALKING_M_S = 0.5
-#: Consecutive rejected tracker samples after which the observer restarts on the measurement.
-MAX_REJECTED = 12
 
 
 def _check(owner: str, name: str, value: object, *, zero_ok: bool = False) -> float:
@@ -227,41 +222,12 @@ class PerceptualController:
         (t_s, px, py, vwx, vwy, awx, awy, ux, uy, rx, ry, since, rejected, started,
          gate) = state  # fmt: skip
         # --- (P1) observer of the walker's intended velocity and acceleration -------------
-        new = math.isfinite(t) and (not started or t > t_s)
-        if new and not started:
-            px, py, vwx, vwy, awx, awy = xm, ym, 0.0, 0.0, 0.0, 0.0
-            t_s, since, rejected, started = t, 0, 0, 1
-        elif new:
-            h = min(t - t_s, 1.0)
-            # carpet velocity at the walker, eq. (3) of paper 1 without the walker's own
-            cx = -v * cth + w * py
-            cy = -v * sth - w * px
-            qx = px + h * (cx + vwx) + 0.5 * h * h * awx
-            qy = py + h * (cy + vwy) + 0.5 * h * h * awy
-            vwx += h * awx
-            vwy += h * awy
-            ex, ey = xm - qx, ym - qy
-            lam = g.observer_rad_s
-            if (
-                math.hypot(ex, ey) <= g.gate_m + 3.0 * h * (math.hypot(vwx, vwy) + 1.0)
-                or rejected >= MAX_REJECTED
-            ):
-                if rejected >= MAX_REJECTED:  # lost: restart on the measurement
-                    qx, qy, ex, ey = xm, ym, 0.0, 0.0
-                b1 = min(3.0 * lam * h, 1.0)
-                qx += b1 * ex
-                qy += b1 * ey
-                vwx += 3.0 * lam * lam * h * ex
-                vwy += 3.0 * lam * lam * h * ey
-                awx += lam**3 * h * ex
-                awy += lam**3 * h * ey
-                rejected = 0
-            else:  # an outlier: predict only
-                rejected += 1
-            px, py = qx, qy
-            vwx, vwy = _clamp2(vwx, vwy, VW_CLAMP_M_S)
-            awx, awy = _clamp2(awx, awy, AW_CLAMP_M_S2)
-            t_s, since = t, 0
+        prev = MotionEstimate(t_s, px, py, vwx, vwy, awx, awy, rejected, started)
+        est = motion_observer_update(prev, t, xm, ym, cth, sth, v, w, g.observer_rad_s,
+                                     g.gate_m)  # fmt: skip
+        if est is not prev:
+            since = 0  # a new tracker sample: the walker's estimate is of its time
+        t_s, px, py, vwx, vwy, awx, awy, rejected, started = est
         # --- (P2) the walker now: the sample is latency + `since` control steps old --------
         age = self.latency_s + since * dt
         cx = -v * cth + w * py
@@ -319,16 +285,6 @@ class PerceptualController:
         cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, _finite(v_ref), _finite(w_ref),
                       _finite(vwx), _finite(vwy), 0.0)  # fmt: skip
         return cmd, new_state
-
-
-def _clamp2(x: float, y: float, r: float) -> tuple[float, float]:
-    """``(x, y)`` scaled onto the disc of radius ``r`` if outside it (direction kept)."""
-    n = math.hypot(x, y)
-    if not math.isfinite(n):
-        return 0.0, 0.0
-    if n > r:
-        return x * r / n, y * r / n
-    return x, y
 
 
 def _finite(x: float) -> float:

@@ -21,22 +21,26 @@ if TYPE_CHECKING:
 class MpcLaw(FeedbackSpec):
     """Nonlinear model-predictive control at acceleration level (docs/mpc.md).
 
-    Every ``1 / mpc_rate_hz`` seconds one sequential-quadratic-programming iteration (the
-    real-time iteration: CasADi's ``sqpmethod`` with its bundled active-set QP solver
-    ``qrqp``), warm-started from the previous plan, minimises the benchmark's ``cost`` over
+    Every ``1 / mpc_rate_hz`` seconds one Gauss-Newton SQP iteration (the real-time
+    iteration, on CasADi's derivatives and its bundled active-set QP solver ``qrqp``),
+    warm-started from the previous plan, minimises the benchmark's ``cost`` over
     ``horizon_s`` on :mod:`cybercarpet.optimal.model`, with the platform's bounds as hard
     bounds and the safe radius as a soft one; between updates the plan is applied at the
     control rate.
 
     Fields (SI units): ``horizon_s`` (prediction horizon), ``mpc_rate_hz`` (updates per
     second), ``intervals`` (shooting intervals over the horizon: the first lasts one update
-    period, the others share the rest equally), ``k_w`` (gain of the walker-velocity
-    observer (14)-(15) of paper 1 [1/s]), ``turn_tau_s`` (time constant of the filter that
-    estimates the walker's turn rate; 0: the walker is predicted to walk straight),
-    ``terminal_radius_weight`` [s] and ``terminal_speed_weight`` [s^3] (the terminal term
-    ``w_R R^2 + w_V |p'|^2`` at the horizon's end, ``p'`` the walker's velocity relative to
-    the centre), ``radius_penalty`` (weight of the soft safe-radius bound, per m^2 s of
-    excess), ``iterations`` (SQP iterations per update), ``lookahead_s`` (how far ahead of the
+    period, the others share the rest equally), ``observer_rad_s`` and ``gate_m`` (bandwidth
+    and outlier gate of the walker's velocity-and-acceleration observer,
+    :func:`cybercarpet.estimation.motion_observer_update`, shared with the perceptual law),
+    ``accel_tau_s`` (the walker is predicted to go on accelerating as estimated, decaying
+    with this time constant: ``W(tau) = W + accel_tau_s (1 - exp(-tau / accel_tau_s)) A``; 0:
+    constant velocity),
+    ``terminal_weight`` (scale of the terminal term, the cost-to-go ``sqrt(2) |p|^2 + 2 p.p' +
+    sqrt(2) |p'|^2`` of the walker's position ``p`` and velocity ``p'`` relative to the centre
+    at the horizon's end: the Riccati solution of the double integrator with the cost's
+    weights; 1: that value), ``radius_penalty`` (weight of the soft safe-radius bound, per m^2 s of
+    excess), ``iterations`` (Gauss-Newton iterations per update), ``lookahead_s`` (how far ahead of the
     tracker sample the plan starts; None: the profile's tracker latency plus one control
     period).
     """
@@ -44,17 +48,17 @@ class MpcLaw(FeedbackSpec):
     horizon_s: float = 1.5
     mpc_rate_hz: float = 50.0
     intervals: int = 15
-    k_w: float = 10.0
-    turn_tau_s: float = 0.5
-    terminal_radius_weight: float = 1.0
-    terminal_speed_weight: float = 1.0
+    observer_rad_s: float = 24.0
+    gate_m: float = 0.15
+    accel_tau_s: float = 0.5
+    terminal_weight: float = 1.0
     radius_penalty: float = 100.0
     iterations: int = 1
     lookahead_s: float | None = None
 
     name = "mpc"
     help = ("model-predictive control at acceleration level: the cost over a horizon, hard "
-            "bounds from --platform (CasADi SQP)")  # fmt: skip
+            "bounds from --platform (CasADi, real-time iteration)")  # fmt: skip
     equation = "docs/mpc.md; cost of docs/metrics.md"
     kernel_id = None
     composable = False
@@ -72,7 +76,8 @@ class MpcLaw(FeedbackSpec):
                 raise ValueError(f"{owner}.{f.name} must be a number, got {value!r}")
             if integral and value != int(value):
                 raise ValueError(f"{owner}.{f.name} must be an integer, got {value!r}")
-            strict = f.name in ("horizon_s", "mpc_rate_hz", "intervals", "iterations", "k_w")
+            strict = f.name in ("horizon_s", "mpc_rate_hz", "intervals", "iterations",
+                                "observer_rad_s", "gate_m")
             if not (math.isfinite(value) and (value > 0 if strict else value >= 0)):
                 need = "> 0" if strict else ">= 0"
                 raise ValueError(f"{owner}.{f.name} must be a finite number {need}, got {value!r}")

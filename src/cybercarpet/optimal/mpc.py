@@ -11,24 +11,29 @@ Every update (``mpc_rate_hz``) it solves, approximately, on the model of
           |a_j| <= a_max, |eta_j| <= eta_max                     (hard: the profile)
           R_(j+1)^2 <= R_safe^2 + sigma_j,  sigma_j >= 0         (soft: the safe radius)
 
-with ``l`` the benchmark's stage cost (:func:`cybercarpet.analysis.metrics.stage_cost`) and
-the walker predicted at constant speed and turn rate in its own frame: its velocity in
-virtual-world axes ``W(tau) = Rot(Omega_hat tau) W_hat`` (``W_hat = Rot(theta) V_hat`` in the
-controller's virtual frame ``phi = -theta``; ``V_hat`` from the observer (14)-(15) of paper 1,
-``Omega_hat`` from the filtered rate of ``W_hat``'s direction).
+with ``l`` the benchmark's stage cost (:func:`cybercarpet.analysis.metrics.stage_cost`), the
+terminal term the cost-to-go of the walker's relative motion as a double integrator (the
+Riccati solution with the cost's weights) and the walker predicted from the velocity and
+acceleration observer shared with the perceptual law
+(:func:`cybercarpet.estimation.motion_observer_update`): its velocity in virtual-world axes
+``W(tau) = W_hat + tau_a (1 - exp(-tau / tau_a)) A_hat`` (``W = Rot(theta) V`` in the
+controller's virtual frame ``phi = -theta``; the estimated acceleration goes on, decaying
+with ``tau_a = accel_tau_s``), starting from the estimate carried over the tracker's latency.
 
-The solve is one real-time iteration: one step of CasADi's ``sqpmethod`` (exact Hessian,
-convexified, with CasADi's bundled active-set QP solver ``qrqp``), warm-started from the
-previous plan moved to the new start time.  The command at every control cycle is the plan's
-input of the interval it falls in, then limited so that neither the input nor the next
-velocity can leave its bound (bounded by construction, whatever the solver returned).  A
-solve that fails or returns a non-finite plan leaves the previous plan in force while it
-covers the time, and the bounded fallback law (:func:`fallback_command`) otherwise; both are
-counted in :attr:`MpcController.stats`.  A solve longer than ``1 / mpc_rate_hz`` is counted
-as a deadline miss; in the simulator its plan is used all the same (a simulation is
-deterministic and does not depend on the machine's speed), in the live loop (where the
-solve runs beside the cycle, :class:`cybercarpet.live.mpc_worker`) the running plan stays
-in force until the late one arrives.
+The solve is one real-time iteration (Diehl et al.'s RTI, as acados runs it): one
+Gauss-Newton SQP step -- the cost is a sum of squares, so ``H = 2 J_r' J_r`` is positive
+semi-definite, the constraints' curvature is left out -- solved by CasADi's bundled
+active-set QP solver ``qrqp`` (``casadi.conic``) on the QP CasADi's derivatives build,
+warm-started from the previous plan moved to the new start time.  The command at every
+control cycle is the plan's input of the interval it falls in, then limited so that neither
+the input nor the next velocity can leave its bound (bounded by construction, whatever the
+solver returned).  A solve that fails or returns an implausible plan leaves the previous plan
+in force while it covers the time, and the bounded fallback law (:func:`fallback_command`)
+otherwise; both are counted in :attr:`MpcController.stats`.  A solve longer than
+``1 / mpc_rate_hz`` is counted as a deadline miss; in the simulator its plan is used all the
+same (a simulation is deterministic and does not depend on the machine's speed), in the live
+loop -- where the solve runs on a thread beside the cycle (:meth:`MpcController.start_background`)
+-- the running plan stays in force until the late one arrives.
 """
 
 from __future__ import annotations
@@ -42,21 +47,17 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from cybercarpet.analysis.metrics import DEFAULT_THRESHOLDS
+from cybercarpet.analysis.metrics import DEFAULT_THRESHOLDS, OMEGA_WEIGHT
 from cybercarpet.control.interface import Command, Measurement
 from cybercarpet.control.predictive import MpcLaw
-from cybercarpet.estimation import observer_update
+from cybercarpet.estimation import MotionEstimate, motion_observer_update
 from cybercarpet.limits import PLAUSIBLE
 from cybercarpet.optimal import model as _m
 
 __all__ = ["MpcController", "MpcState", "SolveStats", "fallback_command"]
 
-#: Walker speeds below this [m/s] give no direction to estimate a turn rate from.
-TURN_MIN_SPEED_M_S = 0.3
-#: The turn-rate estimate is held within this [rad/s] (people turn on the spot at ~1-2 rad/s).
-TURN_MAX_RAD_S = 2.0
-#: The SQP return states that are a usable plan (one iteration ends at its limit).
-_USABLE = ("Solve_Succeeded", "Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small")
+#: The status of a usable solve (every QP of its iterations succeeded).
+_USABLE = ("Solve_Succeeded",)
 
 
 @dataclass
@@ -85,17 +86,15 @@ class SolveStats:
 @dataclass(frozen=True)
 class MpcState:
     """The controller's state between cycles (immutable: :meth:`MpcController.step` returns a
-    new one).  ``obs``: the previous measurement ``(t, x, y, theta, v, omega)`` or None;
-    ``vhat``: the observer's walker-velocity estimate; ``w_dir``, ``turn``: the direction of
-    ``W_hat`` and the turn-rate estimate; ``cycle``: control cycles stepped; ``plan_cycle``:
+    new one).  ``est``: the walker's position, velocity and acceleration estimate at the
+    last tracker sample (:class:`cybercarpet.estimation.MotionEstimate`); ``since``: control
+    cycles since that sample; ``cycle``: control cycles stepped; ``plan_cycle``:
     the cycle the plan starts at (-1: none); ``submit_cycle``: the cycle of the last update
     (solved or handed to the background solver; -1: none); ``plan``: the solver's last
     decision vector."""
 
-    obs: tuple[float, ...] | None = None
-    vhat: tuple[float, float] = (0.0, 0.0)
-    w_dir: float = math.nan
-    turn: float = 0.0
+    est: MotionEstimate = MotionEstimate()
+    since: int = 0
     cycle: int = 0
     plan_cycle: int = -1
     submit_cycle: int = -1
@@ -162,7 +161,9 @@ class _Problem:
         lbg: list[float] = [0.0] * _m.NX
         ubg: list[float] = [0.0] * _m.NX
         J: Any = 0.0
-        r2 = safe_radius_m**2
+        res: list[Any] = []  # the cost as a sum of squares: the Gauss-Newton residuals
+        rw = math.sqrt(OMEGA_WEIGHT)
+        r_safe2 = safe_radius_m**2
         for j in range(n):
             hj = float(self.h[j])
             wst = wall[:, 4 * j : 4 * j + 4]
@@ -171,13 +172,26 @@ class _Problem:
             ubg += [0.0] * _m.NX
             g.append(X[0, j + 1] ** 2 + X[1, j + 1] ** 2 - S[j])
             lbg.append(-math.inf)
-            ubg.append(r2)
-            lj, _ = L(X[:, j], U[:, j], wst[:, 0], cw)
+            ubg.append(r_safe2)
+            lj, acc = L(X[:, j], U[:, j], wst[:, 0], cw)
             J += hj * lj + law.radius_penalty * hj * S[j]
+            # l = x^2 + y^2 + acc_x^2 + acc_y^2 + w omega^2 (metrics.stage_cost), term by term
+            res.append(math.sqrt(hj) * ca.vertcat(X[0, j], X[1, j], acc[0], acc[1],
+                                                  rw * X[_m.W, j]))  # fmt: skip
         xn = X[:, n]
         pdot = _m.rhs(xn, ca.DM.zeros(_m.NU), _m.walker_velocity(xn, w_end, cw))
-        J += law.terminal_radius_weight * (xn[0] ** 2 + xn[1] ** 2)
-        J += law.terminal_speed_weight * (pdot[0] ** 2 + pdot[1] ** 2)
+        # the terminal term: the infinite-horizon cost-to-go of the walker's motion relative to
+        # the centre as a double integrator p'' = u (the platform's acceleration at the walker,
+        # the inertial part of a_app) with the cost's unit weights, |p|^2 + |u|^2 per axis:
+        # the Riccati solution P = [[sqrt 2, 1], [1, sqrt 2]] (docs/mpc.md), as squares
+        # through its Cholesky factor [[c1, c2], [0, c3]]
+        a, b = math.sqrt(2.0), 1.0
+        c1, c2, c3 = math.sqrt(a), b / math.sqrt(a), math.sqrt(a - b * b / a)
+        wt = law.terminal_weight
+        J += wt * (a * (xn[0] ** 2 + xn[1] ** 2) + 2.0 * b * (xn[0] * pdot[0] + xn[1] * pdot[1])
+                   + a * (pdot[0] ** 2 + pdot[1] ** 2))  # fmt: skip
+        res.append(math.sqrt(wt) * ca.vertcat(c1 * xn[0] + c2 * pdot[0], c3 * pdot[0],
+                                              c1 * xn[1] + c2 * pdot[1], c3 * pdot[1]))
         z = ca.vertcat(ca.vec(X), ca.vec(U), S)
         self.nx_all = _m.NX * (n + 1)
         self.nu_all = _m.NU * n
@@ -187,19 +201,27 @@ class _Problem:
         self.ubx = np.concatenate([np.tile(up_s, n + 1), np.tile(up_u, n), np.full(n, math.inf)])
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
-        opts = {
-            "qpsol": "qrqp",
-            "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
-                              "error_on_fail": False},
-            "max_iter": law.iterations,
-            "convexify_strategy": "eigen-clip",
-            "convexify_margin": 1e-6,
-            "print_header": False, "print_iteration": False, "print_time": False,
-            "print_status": False, "error_on_fail": False,
-        }  # fmt: skip
-        #: the NLP (x: plan, p: parameters, f: objective, g: constraints)
-        self.nlp = {"x": z, "p": P, "f": J, "g": ca.vertcat(*g)}
-        self.solver = ca.nlpsol("mpc", "sqpmethod", self.nlp, opts)
+        G = ca.vertcat(*g)
+        #: the NLP (x: plan, p: parameters, f: objective, g: constraints), for IPOPT (tests)
+        self.nlp = {"x": z, "p": P, "f": J, "g": G}
+        # the Gauss-Newton QP of one real-time iteration at z: min 1/2 d'Hd + q'd subject to
+        # the constraints and bounds linearised at z; H = 2 Jr'Jr (positive semi-definite:
+        # the cost is a sum of squares; the constraints' curvature is left out, as in
+        # acados' Gauss-Newton RTI), q = the objective's exact gradient
+        R = ca.vertcat(*res)
+        self.residuals = ca.Function("residuals", [z, P], [R])
+        Jr = ca.jacobian(R, z)
+        pen = ca.vertcat(ca.DM.zeros(self.nx_all + self.nu_all, 1),
+                         law.radius_penalty * ca.DM(self.h))
+        H = 2.0 * ca.mtimes(Jr.T, Jr) + 1e-9 * ca.DM.eye(z.shape[0])
+        q = 2.0 * ca.mtimes(Jr.T, R) + pen
+        A = ca.jacobian(G, z)
+        self._qp_data = ca.Function("gn_qp", [z, P], [H, q, A, G])
+        self._qp = ca.conic("gn", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
+                            {"print_iter": False, "print_header": False, "print_info": False,
+                             "error_on_fail": False})  # fmt: skip
+        self.iterations = law.iterations
+        self.radius_penalty = law.radius_penalty
 
     def initial_guess(self, s0: np.ndarray, u0: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         """A plan that holds ``s0`` (the walker not moving): the cold start."""
@@ -225,8 +247,21 @@ class _Problem:
         return out
 
     def solve(self, z0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, str]:
-        r = self.solver(x0=z0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
-        return np.asarray(r["x"]).ravel(), str(self.solver.stats().get("return_status", ""))
+        """``iterations`` Gauss-Newton steps from ``z0`` (full steps: the real-time
+        iteration); returns the plan and the QP solver's status of the last step."""
+        z = np.asarray(z0, dtype=float).copy()
+        status = ""
+        for _ in range(self.iterations):
+            H, q, A, g = self._qp_data(z, p)
+            g = np.asarray(g).ravel()
+            sol = self._qp(h=H, g=q, a=A, lba=self.lbg - g, uba=self.ubg - g,
+                           lbx=self.lbx - z, ubx=self.ubx - z)  # fmt: skip
+            st = self._qp.stats()
+            status = str(st.get("return_status", ""))
+            if not st.get("success", False):
+                return z, status or "QP failed"
+            z = z + np.asarray(sol["x"]).ravel()
+        return z, "Solve_Succeeded"
 
     def plausible(self, z: np.ndarray) -> bool:
         """Whether ``z`` is a usable plan: finite, within the bounds (up to the solver's
@@ -425,61 +460,57 @@ class MpcController:
     # --- one cycle -------------------------------------------------------------------------
 
     def _observe(self, st: MpcState, m: Measurement) -> MpcState:
-        """The observer (14)-(15) of paper 1 at acceleration level (the mean of the two
-        measured velocities over the interval, as :mod:`cybercarpet.control.step`), and the
-        turn-rate filter; nothing advances when the sample's time does not."""
-        if st.obs is None:
-            return replace(st, obs=tuple(m))
-        h = m.t_s - st.obs[0]
-        if not (h > 0.0 and math.isfinite(h)):
-            return st
-        pt, px, py, pth, pv, pw = st.obs
-        beta = math.exp(-self.law.k_w * h)
-        vhx, vhy = observer_update(px, py, pth, m.x_m, m.y_m, m.theta_rad,
-                                   0.5 * (pv + m.v_m_s), 0.5 * (pw + m.omega_rad_s), h, beta,
-                                   st.vhat[0], st.vhat[1])  # fmt: skip
-        c, s = math.cos(m.theta_rad), math.sin(m.theta_rad)
-        wx, wy = c * vhx - s * vhy, s * vhx + c * vhy  # W_hat = Rot(theta) V_hat
-        w_dir, turn = math.nan, 0.0
-        tau = self.law.turn_tau_s
-        if tau > 0.0 and math.hypot(wx, wy) > TURN_MIN_SPEED_M_S:
-            w_dir = math.atan2(wy, wx)
-            turn = st.turn
-            if math.isfinite(st.w_dir):
-                rate = math.remainder(w_dir - st.w_dir, 2.0 * math.pi) / h
-                turn += -math.expm1(-h / tau) * (rate - turn)
-            turn = _clip(turn, TURN_MAX_RAD_S)
-        return replace(st, obs=tuple(m), vhat=(vhx, vhy), w_dir=w_dir, turn=turn)
+        """The walker's velocity and acceleration observer shared with the perceptual law
+        (:func:`cybercarpet.estimation.motion_observer_update`), on a new tracker sample;
+        ``since`` counts the control cycles since that sample."""
+        law = self.law
+        est = motion_observer_update(st.est, m.t_s, m.x_m, m.y_m, math.cos(m.theta_rad),
+                                     math.sin(m.theta_rad), m.v_m_s, m.omega_rad_s,
+                                     law.observer_rad_s, law.gate_m)  # fmt: skip
+        return replace(st, est=est, since=0) if est is not st.est else st
 
-    def _start_state(self, m: Measurement, vhat: tuple[float, float]) -> np.ndarray:
-        """The plan's initial state: the measurement, the walker's position carried
-        ``lookahead_s`` ahead along eq. (3) (the tracker sample is that old), velocities
-        within their bounds (so the problem is feasible)."""
-        x, y, th = m.x_m, m.y_m, m.theta_rad
+    def _start_state(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+        """The plan's initial state and the walker's velocity and acceleration at its start:
+        the estimate of the sample's time carried ``lookahead_s`` (plus the cycles since the
+        sample) ahead along eq. (3) -- the sample is that old when the plan starts --,
+        velocities within their bounds (so the problem is feasible)."""
+        e = st.est
+        th = m.theta_rad
         v = _clip(m.v_m_s, self.bounds.v_max_m_s)
         w = _clip(m.omega_rad_s, self.bounds.omega_max_rad_s)
-        la = self.lookahead_s
-        if la > 0.0:
-            xd = -v * math.cos(th) + y * w + vhat[0]
-            yd = -v * math.sin(th) - x * w + vhat[1]
-            x, y = x + la * xd, y + la * yd
-        return np.array([x, y, th, v, w])
+        age = self.lookahead_s + st.since * self.dt_s
+        c, s = math.cos(th), math.sin(th)
+        x = e.px + age * (-v * c + w * e.py + e.vwx + 0.5 * age * e.awx)
+        y = e.py + age * (-v * s - w * e.px + e.vwy + 0.5 * age * e.awy)
+        vw = np.array([e.vwx + age * e.awx, e.vwy + age * e.awy])
+        return np.array([x, y, th, v, w]), vw, np.array([e.awx, e.awy])
 
     def _problem_data(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         """The warm start and the parameters of an update at this cycle."""
-        s0 = self._start_state(m, st.vhat)
+        s0, vw, aw = self._start_state(st, m)
         th = m.theta_rad
         pr = self.problem
         if self.preview is not None:
             t_abs = st.cycle * self.dt_s + self.lookahead_s
             c_frame, w_st, w_end = self.preview.velocities(t_abs + pr.stage_times,
                                                            t_abs + pr.tau[-1])  # fmt: skip
-        else:  # constant speed and turn rate in the walker's frame (module doc)
+        else:
+            # the prediction (module doc): W(tau) = W_hat + tau_a (1 - exp(-tau / tau_a)) A_hat
+            # in the controller's virtual frame phi = -theta (W = Rot(theta) V), the speed
+            # held within the plausible top speed
             c, s = math.cos(th), math.sin(th)
-            w0 = (c * st.vhat[0] - s * st.vhat[1], s * st.vhat[0] + c * st.vhat[1])
+            rot = np.array([[c, -s], [s, c]])
+            w0, a0 = rot @ vw, rot @ aw
+            ta = self.law.accel_tau_s
+            times = np.append(pr.stage_times.ravel(), pr.tau[-1])
+            gain = ta * -np.expm1(-times / ta) if ta > 0.0 else np.zeros_like(times)
+            ws = w0[None, :] + gain[:, None] * a0[None, :]
+            speed = np.hypot(ws[:, 0], ws[:, 1])
+            cap = PLAUSIBLE.v_m_s
+            ws *= np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
             c_frame = 0.0
-            w_st = _rotated(w0, st.turn * pr.stage_times)
-            w_end = _rotated(w0, st.turn * pr.tau[-1:])[0]
+            w_st, w_end = ws[:-1].reshape(pr.n, 4, 2), ws[-1]
         # the parameter layout of _Problem: s0, c, W at the stages (column-major 2 x 4n), W end
         p = np.concatenate([s0, [c_frame], w_st.reshape(-1, 2).ravel(), w_end])
         if st.plan is None:
@@ -554,11 +585,11 @@ class MpcController:
         u = self._plan_input(st)
         if u is None or not (math.isfinite(u[0]) and math.isfinite(u[1])):
             self.stats.fallback_cycles += 1
-            u = fallback_command(meas, st.vhat, self.bounds, self.dt_s)
+            u = fallback_command(meas, (st.est.vwx, st.est.vwy), self.bounds, self.dt_s)
         a, eta = self._bounded(u[0], u[1], meas)
         if not (math.isfinite(a) and math.isfinite(eta)):  # a non-finite measurement
             self.stats.fallback_cycles += 1
             a, eta = 0.0, 0.0
         cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, meas.v_m_s + a * self.dt_s,
-                      meas.omega_rad_s + eta * self.dt_s, st.vhat[0], st.vhat[1], 1.0)
-        return cmd, replace(st, cycle=st.cycle + 1)
+                      meas.omega_rad_s + eta * self.dt_s, st.est.vwx, st.est.vwy, 1.0)
+        return cmd, replace(st, cycle=st.cycle + 1, since=st.since + 1)
