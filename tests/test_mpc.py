@@ -213,8 +213,8 @@ def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
     ip = ca.nlpsol("ip", "ipopt", pr.nlp, {"print_time": 0, "ipopt.print_level": 0,
                                            "ipopt.sb": "yes", "ipopt.tol": 1e-10})
     f_ip = float(ip(x0=pr.initial_guess(z[:5]), **args)["f"])
-    print(f"Gauss-Newton objective after 1, 10, 30, 60 iterations: {f[0]:.9g} {f[9]:.9g} {f[29]:.9g} "
-          f"{f[59]:.9g}; IPOPT {f_ip:.9g}")
+    print(f"Gauss-Newton objective after 1, 10, 30, 60 iterations: {f[0]:.9g} {f[9]:.9g} "
+          f"{f[29]:.9g} {f[59]:.9g}; IPOPT {f_ip:.9g}")
     assert math.isclose(f_sqp, f_ip, rel_tol=1e-6)
 
 

@@ -39,10 +39,10 @@ class MpcLaw(FeedbackSpec):
     ``terminal_weight`` (scale of the terminal term, the cost-to-go ``sqrt(2) |p|^2 + 2 p.p' +
     sqrt(2) |p'|^2`` of the walker's position ``p`` and velocity ``p'`` relative to the centre
     at the horizon's end: the Riccati solution of the double integrator with the cost's
-    weights; 1: that value), ``radius_penalty`` (weight of the soft safe-radius bound, per m^2 s of
-    excess), ``iterations`` (Gauss-Newton iterations per update), ``lookahead_s`` (how far ahead of the
-    tracker sample the plan starts; None: the profile's tracker latency plus one control
-    period).
+    weights; 1: that value), ``radius_penalty`` (weight of the soft safe-radius bound, per
+    m^2 s of excess), ``iterations`` (Gauss-Newton iterations per update), ``lookahead_s``
+    (how far ahead of the tracker sample the plan starts; None: the profile's tracker
+    latency plus half its jitter plus one control period).
     """
 
     horizon_s: float = 1.5
