@@ -42,7 +42,9 @@ class MpcLaw(FeedbackSpec):
     weights; 1: that value), ``radius_penalty`` (weight of the soft safe-radius bound, per
     m^2 s of excess), ``iterations`` (Gauss-Newton iterations per update), ``lookahead_s``
     (how far ahead of the tracker sample the plan starts; None: the profile's tracker
-    latency plus half its jitter plus one control period).
+    latency plus half its jitter plus one control period), ``drive_lag_s`` (the drives' lag
+    taken as a dead time: the plan starts that much later, from the velocities set now; None:
+    the profile's lag plus its dead time).
     """
 
     horizon_s: float = 1.5
@@ -55,6 +57,7 @@ class MpcLaw(FeedbackSpec):
     radius_penalty: float = 100.0
     iterations: int = 1
     lookahead_s: float | None = None
+    drive_lag_s: float | None = None
 
     name = "mpc"
     help = ("model-predictive control at acceleration level: the cost over a horizon, hard "
@@ -69,7 +72,7 @@ class MpcLaw(FeedbackSpec):
         owner = type(self).__name__
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "lookahead_s" and value is None:
+            if f.name in ("lookahead_s", "drive_lag_s") and value is None:
                 continue
             integral = f.name in ("intervals", "iterations")
             if isinstance(value, bool) or not isinstance(value, int | float):

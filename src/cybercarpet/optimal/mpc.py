@@ -88,13 +88,16 @@ class MpcState:
     """The controller's state between cycles (immutable: :meth:`MpcController.step` returns a
     new one).  ``est``: the walker's position, velocity and acceleration estimate at the
     last tracker sample (:class:`cybercarpet.estimation.MotionEstimate`); ``since``: control
-    cycles since that sample; ``cycle``: control cycles stepped; ``plan_cycle``:
+    cycles since that sample; ``setpoint``: the drives' velocity set-points the commands
+    so far add up to (sampling rule, step 5; None before the first); ``cycle``: control cycles
+    stepped; ``plan_cycle``:
     the cycle the plan starts at (-1: none); ``submit_cycle``: the cycle of the last update
     (solved or handed to the background solver; -1: none); ``plan``: the solver's last
     decision vector."""
 
     est: MotionEstimate = MotionEstimate()
     since: int = 0
+    setpoint: tuple[float, float] | None = None
     cycle: int = 0
     plan_cycle: int = -1
     submit_cycle: int = -1
@@ -383,16 +386,23 @@ class MpcController:
         self._rate = float(rate_hz)
         self.bounds = _finite_bounds(_m.Bounds.of(platform))
         self.cycles_per_update = max(1, round(self._rate / law.mpc_rate_hz))
+        from cybercarpet.plant.profiles import load_platform
+
+        profile = None if platform is None else load_platform(platform)
         if law.lookahead_s is not None:
             self.lookahead_s = law.lookahead_s
-        elif platform is None:
+        elif profile is None or profile.sensing.perfect:
             self.lookahead_s = 0.0
         else:
-            from cybercarpet.plant.profiles import load_platform
-
-            sensing = load_platform(platform).sensing
-            self.lookahead_s = (0.0 if sensing.perfect else
-                                sensing.latency_s + 0.5 * sensing.jitter_s + 1.0 / self._rate)
+            sensing = profile.sensing
+            self.lookahead_s = sensing.latency_s + 0.5 * sensing.jitter_s + 1.0 / self._rate
+        if law.drive_lag_s is not None:
+            self.drive_lag_s = law.drive_lag_s
+        elif profile is None:
+            self.drive_lag_s = 0.0
+        else:  # the drives' lag and dead time, as a dead time (module doc)
+            d = profile.drives
+            self.drive_lag_s = d.lag_s + d.dead_time_cycles / self._rate
         self.problem = _Problem(law, self.bounds, DEFAULT_THRESHOLDS.safe_radius_m)
         self.stats = SolveStats()
         #: perfect prediction instead of the observer's (studies and tests only)
@@ -471,19 +481,36 @@ class MpcController:
 
     def _start_state(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray]:
-        """The plan's initial state and the walker's velocity and acceleration at its start:
-        the estimate of the sample's time carried ``lookahead_s`` (plus the cycles since the
-        sample) ahead along eq. (3) -- the sample is that old when the plan starts --,
-        velocities within their bounds (so the problem is feasible)."""
+        """The plan's initial state and the walker's velocity and acceleration at its start.
+
+        The plan starts ``drive_lag_s`` from now, with the platform at the velocities set now
+        (the drives' lag taken as a dead time: what is set now is delivered that much later),
+        and the walker where the estimate of the tracker sample's time, carried over the
+        sample's age (``lookahead_s`` plus the cycles since the sample) and the lag along
+        eq. (3), puts it -- the platform moving meanwhile at the mean of the delivered and
+        the set velocities.  Velocities within their bounds (so the problem is feasible)."""
         e = st.est
+        b = self.bounds
         th = m.theta_rad
-        v = _clip(m.v_m_s, self.bounds.v_max_m_s)
-        w = _clip(m.omega_rad_s, self.bounds.omega_max_rad_s)
+        v = _clip(m.v_m_s, b.v_max_m_s)
+        w = _clip(m.omega_rad_s, b.omega_max_rad_s)
+        v_sp, w_sp = st.setpoint if st.setpoint is not None else (v, w)
+        lag = self.drive_lag_s
         age = self.lookahead_s + st.since * self.dt_s
         c, s = math.cos(th), math.sin(th)
+        # the sample's age with the delivered velocities, then the lag with their mean
         x = e.px + age * (-v * c + w * e.py + e.vwx + 0.5 * age * e.awx)
         y = e.py + age * (-v * s - w * e.px + e.vwy + 0.5 * age * e.awy)
         vw = np.array([e.vwx + age * e.awx, e.vwy + age * e.awy])
+        if lag > 0.0:
+            vm, wm = 0.5 * (v + v_sp), 0.5 * (w + w_sp)
+            thm = th + 0.5 * lag * wm
+            cm, sm = math.cos(thm), math.sin(thm)
+            x, y = (x + lag * (-vm * cm + wm * y + vw[0] + 0.5 * lag * e.awx),
+                    y + lag * (-vm * sm - wm * x + vw[1] + 0.5 * lag * e.awy))
+            vw = vw + lag * np.array([e.awx, e.awy])
+            th = th + lag * wm
+            v, w = _clip(v_sp, b.v_max_m_s), _clip(w_sp, b.omega_max_rad_s)
         return np.array([x, y, th, v, w]), vw, np.array([e.awx, e.awy])
 
     def _problem_data(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
@@ -492,7 +519,7 @@ class MpcController:
         th = m.theta_rad
         pr = self.problem
         if self.preview is not None:
-            t_abs = st.cycle * self.dt_s + self.lookahead_s
+            t_abs = st.cycle * self.dt_s + self.lookahead_s + self.drive_lag_s
             c_frame, w_st, w_end = self.preview.velocities(t_abs + pr.stage_times,
                                                            t_abs + pr.tau[-1])  # fmt: skip
         else:
@@ -554,17 +581,19 @@ class MpcController:
         u = pr.inputs(st.plan)[j]
         return float(u[0]), float(u[1])
 
-    def _bounded(self, a: float, eta: float, m: Measurement) -> tuple[float, float]:
-        """``(a, eta)`` within their bounds and such that the next velocities stay within
-        theirs (``|v + a T| <= v_max``)."""
+    def _bounded(self, a: float, eta: float, m: Measurement,
+                 setpoint: tuple[float, float] | None = None) -> tuple[float, float]:
+        """``(a, eta)`` within their bounds and such that the next set-points stay within
+        theirs (``|v_sp + a T| <= v_max``; ``setpoint`` the drives' set-points so far, None:
+        the measured velocities)."""
         b, dt = self.bounds, self.dt_s
+        v, w = setpoint if setpoint is not None else (m.v_m_s, m.omega_rad_s)
         a = _clip(a, b.a_max_m_s2)
         eta = _clip(eta, b.eta_max_rad_s2)
         if math.isfinite(b.v_max_m_s):
-            a = min(max(a, (-b.v_max_m_s - m.v_m_s) / dt), (b.v_max_m_s - m.v_m_s) / dt)
+            a = min(max(a, (-b.v_max_m_s - v) / dt), (b.v_max_m_s - v) / dt)
         if math.isfinite(b.omega_max_rad_s):
-            eta = min(max(eta, (-b.omega_max_rad_s - m.omega_rad_s) / dt),
-                      (b.omega_max_rad_s - m.omega_rad_s) / dt)  # fmt: skip
+            eta = min(max(eta, (-b.omega_max_rad_s - w) / dt), (b.omega_max_rad_s - w) / dt)
         return a, eta
 
     def step(self, state: MpcState, meas: Measurement) -> tuple[Command, MpcState]:
@@ -586,10 +615,13 @@ class MpcController:
         if u is None or not (math.isfinite(u[0]) and math.isfinite(u[1])):
             self.stats.fallback_cycles += 1
             u = fallback_command(meas, (st.est.vwx, st.est.vwy), self.bounds, self.dt_s)
-        a, eta = self._bounded(u[0], u[1], meas)
+        a, eta = self._bounded(u[0], u[1], meas, st.setpoint)
         if not (math.isfinite(a) and math.isfinite(eta)):  # a non-finite measurement
             self.stats.fallback_cycles += 1
             a, eta = 0.0, 0.0
-        cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, meas.v_m_s + a * self.dt_s,
-                      meas.omega_rad_s + eta * self.dt_s, st.est.vwx, st.est.vwy, 1.0)
-        return cmd, replace(st, cycle=st.cycle + 1, since=st.since + 1)
+        v_sp, w_sp = st.setpoint if st.setpoint is not None else (meas.v_m_s, meas.omega_rad_s)
+        b = self.bounds
+        v_sp = _clip(v_sp + a * self.dt_s, b.v_max_m_s) if math.isfinite(v_sp) else 0.0
+        w_sp = _clip(w_sp + eta * self.dt_s, b.omega_max_rad_s) if math.isfinite(w_sp) else 0.0
+        cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, v_sp, w_sp, st.est.vwx, st.est.vwy, 1.0)
+        return cmd, replace(st, cycle=st.cycle + 1, since=st.since + 1, setpoint=(v_sp, w_sp))
