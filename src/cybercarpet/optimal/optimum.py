@@ -104,12 +104,29 @@ BOUND_MARGIN = 1e-6
 COLD = "cold"
 #: The channels a warm start must have (as :attr:`SimulationResult.data`).
 WARM_START_CHANNELS = ("t", "x", "y", "theta", "v", "omega", "a", "eta")
-#: How the intervals' functions are mapped (CasADi ``Function.map``): over threads, one per
-#: core of a small machine.
-MAP = ("thread", 2)
+#: How the intervals' functions are mapped (CasADi ``Function.map``): serially -- measured at
+#: 3,000 intervals on a shared 2-core machine, two threads took 4.1 s of function evaluations
+#: against 3.0 s serially (they compete with MUMPS and with the other processes).
+MAP = ("serial",)
 #: IPOPT's defaults here: tolerance and iteration limit of one solve.
 DEFAULT_TOL = 1e-8
 DEFAULT_MAX_ITER = 500
+#: The coarse grid of the multigrid start [Hz] (:func:`solve_walk`): every start is solved on
+#: it, the best solution (primal and dual) interpolated to the fine grid and solved once there.
+COARSE_HZ = 50.0
+#: IPOPT's options for every solve: the adaptive barrier update (Nocedal, Waechter, Waltz
+#: 2009) took 17 iterations where the monotone one took 22 (explore#0, 12 s at 250 Hz, from
+#: the tuned backstepping run; docs/optimal.md).
+IPOPT_OPTIONS: dict[str, Any] = {"ipopt.mu_strategy": "adaptive", "ipopt.bound_relax_factor": 0.0}
+#: IPOPT's options for the fine solve of the multigrid start, started from the coarse
+#: solution's primal and dual values (IPOPT's warm start): a small initial barrier and
+#: starting values kept (nearly) where they are, as they come from a solution.
+WARM_OPTIONS: dict[str, Any] = {
+    "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+    "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
+    "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
+    "ipopt.warm_start_mult_bound_push": 1e-9,
+}  # fmt: skip
 
 
 class OptimumError(ValueError):
@@ -191,6 +208,7 @@ class _Problem:
     """The NLP of one walk (module doc), built once, solved from every start."""
 
     solver: Any
+    warm_solver: Any  # the same NLP, IPOPT started from given primal and dual values
     n: int
     lbx: np.ndarray
     ubx: np.ndarray
@@ -239,7 +257,7 @@ def _sparse(nrow: int, ncol: int, rows: np.ndarray, cols: np.ndarray, values: An
 
 
 def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, tol: float,
-         max_iter: int) -> _Problem:  # fmt: skip
+         max_iter: int, extra: Mapping[str, Any] | None = None) -> _Problem:  # fmt: skip
     """The NLP of the module doc, with its derivatives assembled interval by interval.
 
     CasADi could differentiate the whole problem, but its Hessian of the mapped intervals
@@ -312,7 +330,11 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
         "hess_lag": ca.Function("nlp_hess_l", [z, p_sym, lam_f, lam_g], [hess],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
     }  # fmt: skip
-    solver = ca.nlpsol("optimum", "ipopt", {"x": z, "p": p_sym, "f": f, "g": g}, opts)
+    opts.update(IPOPT_OPTIONS)
+    opts.update(extra or {})
+    nlp = {"x": z, "p": p_sym, "f": f, "g": g}
+    solver = ca.nlpsol("optimum", "ipopt", nlp, opts)
+    warm_solver = ca.nlpsol("optimum_warm", "ipopt", nlp, {**opts, **WARM_OPTIONS})
     # bounds of z = (vec X, vec U, sigma), the profile's made BOUND_MARGIN tighter
     shrink = 1.0 - BOUND_MARGIN
     xl, xu = bounds.state_bounds()
@@ -332,7 +354,7 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
     p = np.transpose(wst, (0, 2, 1)).ravel()
     objective = ca.Function("J", [z, p_sym], [f])
     model_cost = ca.Function("cost", [z, p_sym], [ca.sum2(l_k) / n])
-    return _Problem(solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0, bounds,
+    return _Problem(solver, warm_solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0, bounds,
                     DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
 
 
@@ -395,17 +417,55 @@ class _Solve:
     iterations: int
     time_s: float
     start_objective: float
+    lam_x: np.ndarray | None = field(default=None, repr=False)
+    lam_g: np.ndarray | None = field(default=None, repr=False)
 
 
-def _solve(prob: _Problem, name: str, z0: np.ndarray) -> _Solve:
+def _solve(prob: _Problem, name: str, z0: np.ndarray,
+           duals: tuple[np.ndarray, np.ndarray] | None = None) -> _Solve:
+    """IPOPT from ``z0``; with ``duals`` (``lam_x``, ``lam_g``), IPOPT's warm start from
+    them (:data:`WARM_OPTIONS`)."""
     j0 = float(prob.objective(z0, prob.p))
+    solver = prob.solver if duals is None else prob.warm_solver
+    kw = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
     t0 = time.perf_counter()
-    sol = prob.solver(x0=z0, p=prob.p, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg, ubg=prob.ubg)
+    sol = solver(x0=z0, p=prob.p, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg, ubg=prob.ubg, **kw)
     elapsed = time.perf_counter() - t0
-    st = prob.solver.stats()
+    st = solver.stats()
     z = np.asarray(sol["x"]).ravel()
     return _Solve(name, z, float(sol["f"]), str(st.get("return_status", "unknown")),
-                  int(st.get("iter_count", -1)), elapsed, j0)  # fmt: skip
+                  int(st.get("iter_count", -1)), elapsed, j0,
+                  np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+
+
+def _lift(coarse: _Problem, fine: _Problem, s: _Solve) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:  # fmt: skip
+    """The coarse solution ``s`` on the fine grid (``fine.n = r coarse.n``): the states and
+    the costates (the defects' multipliers, ``dJ/ds``, independent of the grid) linear in
+    time between the coarse samples, the inputs held over each coarse interval; the
+    multipliers of the per-sample constraints (bounds, radius), whose share of the objective
+    is ``h / T``, divided by ``r``.  Returns ``(z, lam_x, lam_g)``."""
+    m, n = coarse.n, fine.n
+    r = n // m
+    tc, tf = np.arange(m + 1) * r, np.arange(n + 1)
+
+    def states(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(tf, tc, a[:, i]) for i in range(a.shape[1])])
+
+    X, U = _unpack(coarse, s.z)
+    z = _pack(fine, states(X), np.repeat(U, r, axis=0))
+    assert s.lam_x is not None and s.lam_g is not None
+    lx, lg = s.lam_x, s.lam_g
+    nxc, nuc = NX * (m + 1), NU * m
+    lxs = states(lx[:nxc].reshape(m + 1, NX)) / r
+    lxs[0] = lx[:NX]  # s_0 is fixed: its multiplier is dJ/ds_0
+    lxu = np.repeat(lx[nxc : nxc + nuc].reshape(m, NU), r, axis=0) / r
+    lxsig = np.interp(tf, tc, lx[nxc + nuc :]) / r
+    costate = lg[: NX * m].reshape(m, NX)  # defect k: s_(k+1)
+    lgd = np.column_stack([np.interp(tf[1:], tc[1:], costate[:, i]) for i in range(NX)])
+    lgr = np.interp(tf, tc, lg[NX * m :]) / r
+    return (z, np.concatenate([lxs.ravel(), lxu.ravel(), lxsig]),
+            np.concatenate([lgd.ravel(), lgr]))
 
 
 # --- the result ------------------------------------------------------------------------------
@@ -453,6 +513,18 @@ class OptimumResult:
                                       "warm start kept")  # fmt: skip
 
 
+def _ok(s: _Solve) -> bool:
+    return math.isfinite(s.objective) and s.status in ("Solve_Succeeded",
+                                                       "Solved_To_Acceptable_Level")
+
+
+def _best(solves: Sequence[_Solve]) -> _Solve:
+    """The solve with the least objective among those that succeeded (else among the
+    finite ones, else the first)."""
+    pool = [s for s in solves if _ok(s)] or [s for s in solves if math.isfinite(s.objective)]
+    return min(pool, key=lambda s: s.objective) if pool else solves[0]
+
+
 def _check(walker: Walker, rate_hz: float, duration_s: float | None, tol: float,
            max_iter: int) -> int:  # fmt: skip
     if not isinstance(walker, Walker):
@@ -485,6 +557,7 @@ def solve_walk(
     cold: bool | None = None,
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
+    coarse_hz: float | None = COARSE_HZ,
     progress: Callable[[str], None] | None = None,
 ) -> OptimumResult:
     """The offline optimum of ``walker`` on ``platform``'s bounds (module doc), replayed.
@@ -494,6 +567,15 @@ def solve_walk(
     :attr:`SimulationResult.data`, e.g. from :func:`warm_start_runs`); each is solved from
     and the best kept.  ``cold``: also solve from a cold start (the platform at rest); the
     default (None) does so only when no warm start is given.  ``tol``, ``max_iter``: IPOPT's.
+
+    ``coarse_hz``: the multigrid start.  Where ``rate_hz`` is ``r >= 2`` times ``coarse_hz``
+    (rounded) and ``r`` divides the number of intervals, every start is solved on the grid
+    of ``rate_hz / r`` (``r`` times fewer intervals), and only the best coarse solution is
+    solved on the fine grid, started from its states, inputs and multipliers interpolated
+    (:func:`_lift`, IPOPT's warm start): 9 fine iterations where a start from a run took 17-46
+    (docs/optimal.md).  If that fine solve fails, the fine problem is solved from the run
+    with the least objective.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: every
+    start is solved on the fine grid.
     ``progress`` is called with a short message before each solve.  Raises
     :class:`OptimumError` naming a bad input.
     """
@@ -507,6 +589,9 @@ def solve_walk(
         cold = not starts
     if not starts and not cold:
         raise OptimumError("no start: give warm_starts or cold=True")
+    if coarse_hz is not None and not (isinstance(coarse_hz, int | float)
+                                      and math.isfinite(coarse_hz) and coarse_hz > 0):
+        raise OptimumError(f"coarse_hz must be a finite number > 0 or None, got {coarse_hz!r}")
     bounds = Bounds.of(profile)
     t_build = time.perf_counter()
     prob = _nlp(walker, bounds, float(rate_hz), start, n, float(tol), max_iter)
@@ -514,23 +599,56 @@ def solve_walk(
     guesses = [(name, _start_of(prob, data, float(rate_hz))) for name, data in starts]
     if cold:
         guesses.append((COLD, _cold_start(prob)))
-    solves: list[_Solve] = []
-    for name, z0 in guesses:
+    r = round(rate_hz / coarse_hz) if coarse_hz is not None else 1
+    solves: list[_Solve] = []  # every solve, coarse ones included (the figures)
+    fine: list[tuple[str, _Solve]] = []  # the fine grid's: (start's name, solve)
+    if r >= 2 and n % r == 0:
+        rate_c = float(rate_hz) / r
+        t_build = time.perf_counter()
+        coarse = _nlp(walker, bounds, rate_c, start, n // r, float(tol), max_iter)
+        build_s += time.perf_counter() - t_build
+        c_guesses = [(name, _start_of(coarse, {c: np.asarray(d[c])[::r] for c in
+                                               WARM_START_CHANNELS}, rate_c))
+                     for name, d in starts]  # fmt: skip
+        if cold:
+            c_guesses.append((COLD, _cold_start(coarse)))
+        c_solves = []
+        for name, z0 in c_guesses:
+            if progress:
+                progress(f"solving from {name} at {rate_c:g} Hz")
+            c_solves.append(_solve(coarse, name, z0))
+        solves += c_solves
+        c_best = _best(c_solves)
         if progress:
-            progress(f"solving from {name}")
-        solves.append(_solve(prob, name, z0))
-    ok = [s for s in solves if math.isfinite(s.objective)
-          and s.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")]  # fmt: skip
-    pool = ok or [s for s in solves if math.isfinite(s.objective)] or solves
-    best = min(pool, key=lambda s: s.objective)
+            progress(f"solving from {c_best.name} via {rate_c:g} Hz at {rate_hz:g} Hz")
+        z0, lam_x, lam_g = _lift(coarse, prob, c_best)
+        s_f = _solve(prob, f"{c_best.name} via {rate_c:g} Hz", z0, (lam_x, lam_g))
+        solves.append(s_f)
+        fine.append((c_best.name, s_f))
+        if not _ok(s_f):  # fall back on the best run's start, solved on the fine grid
+            name, z0 = min(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
+            if progress:
+                progress(f"solving from {name}")
+            s_f = _solve(prob, name, z0)
+            solves.append(s_f)
+            fine.append((name, s_f))
+    else:
+        for name, z0 in guesses:
+            if progress:
+                progress(f"solving from {name}")
+            s_f = _solve(prob, name, z0)
+            solves.append(s_f)
+            fine.append((name, s_f))
+    best = _best([s for _, s in fine])
+    best_name = next(name for name, s in fine if s is best)
     z, objective, status = best.z, best.objective, best.status
     # never worse than the best start itself: a run's trajectory is feasible (module doc)
-    warm = [(s, z0) for s, (_, z0) in zip(solves, guesses, strict=True) if s.name != COLD]
+    warm = [(float(prob.objective(z0, prob.p)), name, z0) for name, z0 in guesses
+            if name != COLD]  # fmt: skip
     if warm:
-        s_w, z_w = min(warm, key=lambda sz: sz[0].start_objective)
-        if s_w.start_objective < objective:
-            z, objective, status = z_w, s_w.start_objective, "warm start kept"
-            best = s_w
+        j_w, name_w, z_w = min(warm, key=lambda w: w[0])
+        if j_w < objective:
+            z, objective, status, best_name = z_w, j_w, "warm start kept", name_w
     model_cost = float(prob.model_cost(z, prob.p))
     penalty = objective - model_cost
     _, U = _unpack(prob, z)
@@ -545,7 +663,7 @@ def solve_walk(
     return OptimumResult(
         cost=cost, objective=model_cost, penalty=penalty, solver_status=status,
         solve_time_s=float(sum(s.time_s for s in solves)),
-        iterations=int(sum(max(s.iterations, 0) for s in solves)), warm_start=best.name,
+        iterations=int(sum(max(s.iterations, 0) for s in solves)), warm_start=best_name,
         starts=tuple((s.name, s.start_objective, s.objective, s.status, s.iterations, s.time_s)
                      for s in solves),
         result=replay, a=U[:, 0].copy(), eta=U[:, 1].copy(), build_time_s=build_s,
