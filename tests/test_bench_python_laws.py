@@ -183,7 +183,7 @@ def fake_solve_walk(walker, platform, *, rate_hz, start, warm_starts=()):
     on the walk) unchanged, so its cost on each walk is the least controller cost there."""
     assert platform is PROTOTYPE or platform.name == "prototype"
     assert rate_hz == RATE_HZ and len(warm_starts) == 2
-    return FakeOptimum(-1.0, "fake", 0.0, warm_starts[0])
+    return FakeOptimum(-1.0, "fake", 0.0, warm_starts[0][1])  # (name, data) pairs
 
 
 def test_the_optimum_row_and_the_cost_ratio_column(pd_law, suite):

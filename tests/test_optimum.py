@@ -192,3 +192,38 @@ def test_cli_json_keys(capsys):
 def test_cli_bad_input_exits_2(capsys, argv, names):
     assert main(["optimize", *argv, "--quiet"]) == 2
     assert names in capsys.readouterr().err
+
+
+def test_bench_optimum_row_is_first_and_below_every_run():
+    """``run_bench(optimum=True)`` with the real ``solve_walk``: on two 4 s walks at 50 Hz
+    (short and coarse to stay fast; the lower-bound claim holds on any grid) with two cheap
+    compiled laws on the prototype (lag, dead time, tracker noise), the optimum -- warm-started
+    from the walk's best runs -- ranks first and every run's cost over it is >= 1 (up to the
+    solver's tolerance)."""
+    from cybercarpet.analysis import bench as B
+
+    suite = B.build_suite("sudden-stop", seeds=2, duration_s=DURATION_S)
+    res = B.run_bench(suite, ["smooth", "cascaded"], PROTOTYPE, RATE_HZ, tune_gains=False,
+                      optimum=True, warm_starts=2, workers=1)  # fmt: skip
+    assert res.rows[0].entry == B.OPTIMUM
+    assert [o.walk for o in res.optimum] == [w.name for w in suite.walks]
+    assert all(o.solver_status == "Solve_Succeeded" for o in res.optimum)
+    runs = [r for r in res.records if r.entry != B.OPTIMUM]
+    assert len(runs) == 2 * len(suite.walks)
+    for r in runs:
+        assert r.metrics["cost_ratio"] >= 1 - 1e-3, (r.entry, r.walk, r.metrics["cost_ratio"])
+
+
+def test_multigrid_start_reaches_the_fine_optimum(walk, warm, solved):
+    """Solving every start on a 5x coarser grid (10 Hz) and only the best one, lifted with
+    its multipliers, on the fine grid (50 Hz) reaches the optimum that solving every start
+    on the fine grid reaches (the same local minimum here: cost to 1e-4 relative, the
+    tolerance docs/optimal.md promises), in fewer fine iterations than any start from a
+    run."""
+    mg = O.solve_walk(walk, "prototype", rate_hz=RATE_HZ, duration_s=DURATION_S,
+                      warm_starts=warm, coarse_hz=10.0)  # fmt: skip
+    assert mg.success, mg.solver_status
+    fine = [s for s in mg.starts if s[0].endswith("via 10 Hz")]
+    assert len(fine) == 1 and len(mg.starts) == len(warm) + 1
+    assert mg.cost == pytest.approx(solved.cost, rel=1e-4)
+    assert fine[0][4] < min(s[4] for s in solved.starts)

@@ -920,7 +920,8 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
             _registry.FEEDBACK_LAWS.setdefault(entry.law, cls)
         datas.append(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
                                    start).data)  # fmt: skip
-    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=tuple(datas))
+    named = tuple((e.label, d) for (e, _), d in zip(warm, datas, strict=True))
+    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=named)
     data = res.data
     x, y = np.asarray(data["x"], dtype=float), np.asarray(data["y"], dtype=float)
     max_radius = float(np.max(np.hypot(x, y))) if x.size else math.nan
