@@ -17,6 +17,7 @@ import pytest
 
 from cybercarpet.analysis.bench import START, default_entries
 from cybercarpet.analysis.metrics import felt_metrics
+from cybercarpet.control.controllers import Controller
 from cybercarpet.control.interface import Measurement
 from cybercarpet.interfaces.cli import main
 from cybercarpet.interfaces.common import JSON_KEYS
@@ -25,7 +26,6 @@ from cybercarpet.optimal import optimum as O
 from cybercarpet.optimal.model import Bounds
 from cybercarpet.plant.profiles import PROTOTYPE, DriveModel, PlatformProfile
 from cybercarpet.scenarios import get_scenario
-from cybercarpet.control.controllers import Controller
 from cybercarpet.simulation import simulate, simulate_batch
 
 RATE_HZ = 50.0

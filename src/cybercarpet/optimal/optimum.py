@@ -354,8 +354,8 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
     p = np.transpose(wst, (0, 2, 1)).ravel()
     objective = ca.Function("J", [z, p_sym], [f])
     model_cost = ca.Function("cost", [z, p_sym], [ca.sum2(l_k) / n])
-    return _Problem(solver, warm_solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0, bounds,
-                    DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
+    return _Problem(solver, warm_solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0,
+                    bounds, DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
 
 
 def _pack(prob: _Problem, X: np.ndarray, U: np.ndarray) -> np.ndarray:
