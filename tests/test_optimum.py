@@ -221,9 +221,9 @@ def test_multigrid_start_reaches_the_fine_optimum(walk, warm, solved):
     tolerance docs/optimal.md promises), in fewer fine iterations than any start from a
     run."""
     mg = O.solve_walk(walk, "prototype", rate_hz=RATE_HZ, duration_s=DURATION_S,
-                      warm_starts=warm, coarse_hz=10.0)  # fmt: skip
+                      warm_starts=warm, coarse_hz=10.0, fine_starts=0)  # fmt: skip
     assert mg.success, mg.solver_status
     fine = [s for s in mg.starts if s[0].endswith("via 10 Hz")]
-    assert len(fine) == 1 and len(mg.starts) == len(warm) + 1
+    assert len(fine) == 1 and len(mg.starts) == len(warm) + 1  # coarse ones, the lifted one
     assert mg.cost == pytest.approx(solved.cost, rel=1e-4)
     assert fine[0][4] < min(s[4] for s in solved.starts)

@@ -114,10 +114,22 @@ DEFAULT_MAX_ITER = 500
 #: The coarse grid of the multigrid start [Hz] (:func:`solve_walk`): every start is solved on
 #: it, the best solution (primal and dual) interpolated to the fine grid and solved once there.
 COARSE_HZ = 50.0
-#: IPOPT's options for every solve: the adaptive barrier update (Nocedal, Waechter, Waltz
-#: 2009) took 17 iterations where the monotone one took 22 (explore#0, 12 s at 250 Hz, from
-#: the tuned backstepping run; docs/optimal.md).
-IPOPT_OPTIONS: dict[str, Any] = {"ipopt.mu_strategy": "adaptive", "ipopt.bound_relax_factor": 0.0}
+#: How many starts (those of least own objective) the multigrid start also solves on the fine
+#: grid directly (:func:`solve_walk`).
+FINE_STARTS = 1
+#: IPOPT's options for every solve (measured on explore#0 at 250 Hz, docs/optimal.md):
+#: - the adaptive barrier update (Nocedal, Waechter, Waltz 2009): 17 iterations where the
+#:   monotone one took 22 (12 s of walk, from the tuned backstepping run);
+#: - no bound relaxation: with IPOPT's default (1e-8) the slacks ``sigma_k`` went to -1e-8
+#:   and earned the objective a negative penalty (-1e-5, 3e-5 relative);
+#: - MUMPS without its weighted-matching permutation (MC64) and with the AMD ordering: its
+#:   analysis of the 200,000-row KKT matrix of a 60 s walk took 4-10 s per solve with the
+#:   defaults, 0.1 s so (the matrix is block-banded: there is nothing to match or reorder
+#:   cleverly); the factorisations are as fast and the iterations the same.
+IPOPT_OPTIONS: dict[str, Any] = {
+    "ipopt.mu_strategy": "adaptive", "ipopt.bound_relax_factor": 0.0,
+    "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_pivot_order": 0,
+}  # fmt: skip
 #: IPOPT's options for the fine solve of the multigrid start, started from the coarse
 #: solution's primal and dual values (IPOPT's warm start): a small initial barrier and
 #: starting values kept (nearly) where they are, as they come from a solution.
@@ -558,6 +570,7 @@ def solve_walk(
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
     coarse_hz: float | None = COARSE_HZ,
+    fine_starts: int = FINE_STARTS,
     progress: Callable[[str], None] | None = None,
 ) -> OptimumResult:
     """The offline optimum of ``walker`` on ``platform``'s bounds (module doc), replayed.
@@ -625,13 +638,16 @@ def solve_walk(
         s_f = _solve(prob, f"{c_best.name} via {rate_c:g} Hz", z0, (lam_x, lam_g))
         solves.append(s_f)
         fine.append((c_best.name, s_f))
-        if not _ok(s_f):  # fall back on the best run's start, solved on the fine grid
-            name, z0 = min(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
+        # the coarse grid's local minima are not the fine grid's (docs/optimal.md): also
+        # solve on the fine grid from the fine_starts starts of least own objective (at
+        # least one if the lifted solve failed)
+        ranked = sorted(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
+        for name, z0 in ranked[: max(fine_starts, 0 if _ok(s_f) else 1)]:
             if progress:
                 progress(f"solving from {name}")
-            s_f = _solve(prob, name, z0)
-            solves.append(s_f)
-            fine.append((name, s_f))
+            s_d = _solve(prob, name, z0)
+            solves.append(s_d)
+            fine.append((name, s_d))
     else:
         for name, z0 in guesses:
             if progress:
