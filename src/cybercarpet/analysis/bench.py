@@ -933,8 +933,9 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
     peaks = {"peak_v": peak("v"), "peak_omega": peak("omega"), "peak_a": peak("a"),
              "peak_eta": peak("eta")}  # fmt: skip
     figures = _figures(data, False, False, max_radius, peaks)
-    run = OptimumRun(walk.name, str(res.solver_status), float(res.solve_time_s),
-                     float(res.cost), tuple(e.label for e, _ in warm))  # fmt: skip
+    objective = float(getattr(res, "objective", res.cost))  # the solver's own value
+    run = OptimumRun(walk.name, str(res.solver_status), float(res.solve_time_s), objective,
+                     tuple(e.label for e, _ in warm))  # fmt: skip
     return figures, run
 
 
