@@ -188,6 +188,8 @@ def test_cli_json_keys(capsys):
     (["explore", "--platform", "nowhere"], "--platform"),
     (["no-such-walk"], "SCENARIO"),
     (["explore", "--start", "3", "0", "0", "0"], "--start"),
+    (["explore", "--coarse-rate", "-1"], "--coarse-rate"),
+    (["explore", "--fine-starts", "-1"], "--fine-starts"),
 ])  # fmt: skip
 def test_cli_bad_input_exits_2(capsys, argv, names):
     assert main(["optimize", *argv, "--quiet"]) == 2
@@ -227,3 +229,10 @@ def test_multigrid_start_reaches_the_fine_optimum(walk, warm, solved):
     assert len(fine) == 1 and len(mg.starts) == len(warm) + 1  # coarse ones, the lifted one
     assert mg.cost == pytest.approx(solved.cost, rel=1e-4)
     assert fine[0][4] < min(s[4] for s in solved.starts)
+
+
+def test_fine_starts_must_be_a_count(walk):
+    with pytest.raises(O.OptimumError, match="fine_starts"):
+        O.solve_walk(walk, rate_hz=RATE_HZ, duration_s=1.0, fine_starts=-1)
+    with pytest.raises(O.OptimumError, match="coarse_hz"):
+        O.solve_walk(walk, rate_hz=RATE_HZ, duration_s=1.0, coarse_hz=0.0)

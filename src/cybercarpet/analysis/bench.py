@@ -910,10 +910,14 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
     measured, with every channel) and their ``data`` handed to ``solve``
     (:func:`cybercarpet.optimal.optimum.solve_walk` unless a test gives another)."""
     walk, warm, rate_hz, platform, start, solve = job
+    kw: dict[str, Any] = {}
     if solve is None:  # written by another part of issue 8: looked up when first needed
         import importlib
 
         solve = importlib.import_module("cybercarpet.optimal.optimum").solve_walk
+        # the yardstick: every start also solved on the fine grid (solve_walk's default
+        # solves one, to stay within a minute; its local minima differ, docs/optimal.md)
+        kw["fine_starts"] = len(warm)
     datas = []
     for entry, cls in warm:
         if cls is not None:
@@ -921,7 +925,7 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
         datas.append(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
                                    start).data)  # fmt: skip
     named = tuple((e.label, d) for (e, _), d in zip(warm, datas, strict=True))
-    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=named)
+    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=named, **kw)
     data = res.data
     x, y = np.asarray(data["x"], dtype=float), np.asarray(data["y"], dtype=float)
     max_radius = float(np.max(np.hypot(x, y))) if x.size else math.nan

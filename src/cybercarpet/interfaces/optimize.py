@@ -114,6 +114,14 @@ def add_optimize(subparsers: Any, common: argparse.ArgumentParser) -> None:
                      help="IPOPT's tolerance (default: the library's)")
     sol.add_argument("--max-iter", type=int, default=None, metavar="N",
                      help="IPOPT's iteration limit per start (default: the library's)")
+    sol.add_argument("--coarse-rate", type=float, default=50.0, metavar="HZ",
+                     help="grid of the multigrid start: every start solved there first, the "
+                     "best solution solved on the --rate grid; 0: off, every start solved on "
+                     "the --rate grid (default: 50)")
+    sol.add_argument("--fine-starts", type=int, default=1, metavar="N",
+                     help="with the multigrid start, also solve the N starts of least "
+                     "objective on the --rate grid directly: its local minima differ from "
+                     "the coarse grid's (default: 1)")  # fmt: skip
     out = p.add_argument_group("output")
     out.add_argument("--out", type=_directory, default=None, metavar="DIR",
                      help="write DIR/timeseries.csv, DIR/metrics.json and the plots")
@@ -138,6 +146,10 @@ def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
     _positive("--duration", args.duration)
     _positive("--tol", args.tol)
     _positive("--boundary", args.boundary)
+    if not (math.isfinite(args.coarse_rate) and args.coarse_rate >= 0.0):
+        raise UsageError(f"--coarse-rate must be a finite number >= 0, got {args.coarse_rate:g}")
+    if args.fine_starts < 0:
+        raise UsageError(f"--fine-starts must be >= 0, got {args.fine_starts}")
     if args.max_iter is not None and args.max_iter < 1:
         raise UsageError(f"--max-iter must be >= 1, got {args.max_iter}")
     if args.seed < 0:
@@ -177,7 +189,9 @@ def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
         try:
             res = O.solve_walk(walker, platform, rate_hz=args.rate, start=start,
                                duration_s=duration, warm_starts=runs,
-                               cold=args.cold or not runs, progress=steps, **kw)  # fmt: skip
+                               cold=args.cold or not runs, progress=steps,
+                               coarse_hz=args.coarse_rate or None,
+                               fine_starts=args.fine_starts, **kw)  # fmt: skip
         except ValueError as e:
             raise UsageError(_one_line(e)) from None
     result = res.result

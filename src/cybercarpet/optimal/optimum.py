@@ -585,10 +585,12 @@ def solve_walk(
     (rounded) and ``r`` divides the number of intervals, every start is solved on the grid
     of ``rate_hz / r`` (``r`` times fewer intervals), and only the best coarse solution is
     solved on the fine grid, started from its states, inputs and multipliers interpolated
-    (:func:`_lift`, IPOPT's warm start): 9 fine iterations where a start from a run took 17-46
-    (docs/optimal.md).  If that fine solve fails, the fine problem is solved from the run
-    with the least objective.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: every
-    start is solved on the fine grid.
+    (:func:`_lift`, IPOPT's warm start): 3-10 fine iterations where a start from a run took
+    15-46 (docs/optimal.md).  The coarse grid's local minima are not always the fine grid's
+    (explore#0: 6 % above), so the ``fine_starts`` starts of least objective are also solved
+    on the fine grid directly (at least one if the lifted solve failed), and the best fine
+    solution kept.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: every start is
+    solved on the fine grid.
     ``progress`` is called with a short message before each solve.  Raises
     :class:`OptimumError` naming a bad input.
     """
@@ -605,6 +607,8 @@ def solve_walk(
     if coarse_hz is not None and not (isinstance(coarse_hz, int | float)
                                       and math.isfinite(coarse_hz) and coarse_hz > 0):
         raise OptimumError(f"coarse_hz must be a finite number > 0 or None, got {coarse_hz!r}")
+    if isinstance(fine_starts, bool) or not isinstance(fine_starts, int) or fine_starts < 0:
+        raise OptimumError(f"fine_starts must be an integer >= 0, got {fine_starts!r}")
     bounds = Bounds.of(profile)
     t_build = time.perf_counter()
     prob = _nlp(walker, bounds, float(rate_hz), start, n, float(tol), max_iter)
