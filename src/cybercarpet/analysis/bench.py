@@ -917,7 +917,7 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
         solve = importlib.import_module("cybercarpet.optimal.optimum").solve_walk
         # the yardstick: every start also solved on the fine grid (solve_walk's default
         # solves one, to stay within a minute; its local minima differ, docs/optimal.md)
-        kw["fine_starts"] = len(warm)
+        kw["fine_starts"] = None
     datas = []
     for entry, cls in warm:
         if cls is not None:

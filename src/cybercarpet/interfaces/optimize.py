@@ -119,9 +119,9 @@ def add_optimize(subparsers: Any, common: argparse.ArgumentParser) -> None:
                      "best solution solved on the --rate grid; 0: off, every start solved on "
                      "the --rate grid (default: 50)")
     sol.add_argument("--fine-starts", type=int, default=1, metavar="N",
-                     help="with the multigrid start, also solve the N starts of least "
-                     "objective on the --rate grid directly: its local minima differ from "
-                     "the coarse grid's (default: 1)")  # fmt: skip
+                     help="solve the N starts of least objective on the --rate grid "
+                     "directly too (at least 1 with --coarse-rate 0): its local minima differ "
+                     "from the coarse grid's (default: 1)")  # fmt: skip
     out = p.add_argument_group("output")
     out.add_argument("--out", type=_directory, default=None, metavar="DIR",
                      help="write DIR/timeseries.csv, DIR/metrics.json and the plots")

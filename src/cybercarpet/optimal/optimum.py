@@ -570,7 +570,7 @@ def solve_walk(
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
     coarse_hz: float | None = COARSE_HZ,
-    fine_starts: int = FINE_STARTS,
+    fine_starts: int | None = FINE_STARTS,
     progress: Callable[[str], None] | None = None,
 ) -> OptimumResult:
     """The offline optimum of ``walker`` on ``platform``'s bounds (module doc), replayed.
@@ -589,8 +589,9 @@ def solve_walk(
     15-46 (docs/optimal.md).  The coarse grid's local minima are not always the fine grid's
     (explore#0: 6 % above), so the ``fine_starts`` starts of least objective are also solved
     on the fine grid directly (at least one if the lifted solve failed), and the best fine
-    solution kept.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: every start is
-    solved on the fine grid.
+    solution kept.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: no coarse grid, the
+    ``fine_starts`` (at least one) starts of least objective solved on the fine grid.
+    ``fine_starts`` None: every start.
     ``progress`` is called with a short message before each solve.  Raises
     :class:`OptimumError` naming a bad input.
     """
@@ -607,8 +608,9 @@ def solve_walk(
     if coarse_hz is not None and not (isinstance(coarse_hz, int | float)
                                       and math.isfinite(coarse_hz) and coarse_hz > 0):
         raise OptimumError(f"coarse_hz must be a finite number > 0 or None, got {coarse_hz!r}")
-    if isinstance(fine_starts, bool) or not isinstance(fine_starts, int) or fine_starts < 0:
-        raise OptimumError(f"fine_starts must be an integer >= 0, got {fine_starts!r}")
+    if fine_starts is not None and (isinstance(fine_starts, bool)
+                                    or not isinstance(fine_starts, int) or fine_starts < 0):
+        raise OptimumError(f"fine_starts must be an integer >= 0 or None, got {fine_starts!r}")
     bounds = Bounds.of(profile)
     t_build = time.perf_counter()
     prob = _nlp(walker, bounds, float(rate_hz), start, n, float(tol), max_iter)
@@ -617,9 +619,13 @@ def solve_walk(
     if cold:
         guesses.append((COLD, _cold_start(prob)))
     r = round(rate_hz / coarse_hz) if coarse_hz is not None else 1
+    multigrid = r >= 2 and n % r == 0
+    # the starts solved directly on the fine grid: the fine_starts of least own objective
+    ranked = sorted(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
+    n_fine = len(ranked) if fine_starts is None else fine_starts
     solves: list[_Solve] = []  # every solve, coarse ones included (the figures)
     fine: list[tuple[str, _Solve]] = []  # the fine grid's: (start's name, solve)
-    if r >= 2 and n % r == 0:
+    if multigrid:
         rate_c = float(rate_hz) / r
         t_build = time.perf_counter()
         coarse = _nlp(walker, bounds, rate_c, start, n // r, float(tol), max_iter)
@@ -645,15 +651,14 @@ def solve_walk(
         # the coarse grid's local minima are not the fine grid's (docs/optimal.md): also
         # solve on the fine grid from the fine_starts starts of least own objective (at
         # least one if the lifted solve failed)
-        ranked = sorted(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
-        for name, z0 in ranked[: max(fine_starts, 0 if _ok(s_f) else 1)]:
+        for name, z0 in ranked[: max(n_fine, 0 if _ok(s_f) else 1)]:
             if progress:
                 progress(f"solving from {name}")
             s_d = _solve(prob, name, z0)
             solves.append(s_d)
             fine.append((name, s_d))
     else:
-        for name, z0 in guesses:
+        for name, z0 in ranked[: max(n_fine, 1)]:
             if progress:
                 progress(f"solving from {name}")
             s_f = _solve(prob, name, z0)
