@@ -114,14 +114,13 @@ def add_optimize(subparsers: Any, common: argparse.ArgumentParser) -> None:
                      help="IPOPT's tolerance (default: the library's)")
     sol.add_argument("--max-iter", type=int, default=None, metavar="N",
                      help="IPOPT's iteration limit per start (default: the library's)")
-    sol.add_argument("--coarse-rate", type=float, default=50.0, metavar="HZ",
-                     help="grid of the multigrid start: every start solved there first, the "
-                     "best solution solved on the --rate grid; 0: off, every start solved on "
-                     "the --rate grid (default: 50)")
-    sol.add_argument("--fine-starts", type=int, default=1, metavar="N",
-                     help="solve the N starts of least objective on the --rate grid "
-                     "directly too (at least 1 with --coarse-rate 0): its local minima differ "
-                     "from the coarse grid's (default: 1)")  # fmt: skip
+    sol.add_argument("--fine-starts", type=int, default=2, metavar="N",
+                     help="solve the N starts of least objective (their own, on the --rate "
+                     "grid), keep the best (default: 2)")
+    sol.add_argument("--coarse-rate", type=float, default=0.0, metavar="HZ",
+                     help="multigrid start: solve every start on this coarser grid first (e.g. "
+                     "50), then the best solution on the --rate grid, besides the "
+                     "--fine-starts; 0: off (default)")  # fmt: skip
     out = p.add_argument_group("output")
     out.add_argument("--out", type=_directory, default=None, metavar="DIR",
                      help="write DIR/timeseries.csv, DIR/metrics.json and the plots")

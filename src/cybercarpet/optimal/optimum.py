@@ -111,12 +111,15 @@ MAP = ("serial",)
 #: IPOPT's defaults here: tolerance and iteration limit of one solve.
 DEFAULT_TOL = 1e-8
 DEFAULT_MAX_ITER = 500
-#: The coarse grid of the multigrid start [Hz] (:func:`solve_walk`): every start is solved on
-#: it, the best solution (primal and dual) interpolated to the fine grid and solved once there.
+#: The coarse grid of the multigrid start [Hz] (:func:`solve_walk`'s ``coarse_hz``, off by
+#: default): every start is solved on it, the best solution (primal and dual) interpolated to
+#: the fine grid and solved there.
 COARSE_HZ = 50.0
-#: How many starts (those of least own objective) the multigrid start also solves on the fine
-#: grid directly (:func:`solve_walk`).
-FINE_STARTS = 1
+#: How many starts (those of least own objective) :func:`solve_walk` solves on the fine grid:
+#: two, measured on three 60 s walks at 250 Hz (docs/optimal.md): the best minimum of all
+#: starts on each, in 28-45 s, where the multigrid start took as long and missed it by 6 % on
+#: explore#0.
+FINE_STARTS = 2
 #: IPOPT's options for every solve (measured on explore#0 at 250 Hz, docs/optimal.md):
 #: - the adaptive barrier update (Nocedal, Waechter, Waltz 2009): 17 iterations where the
 #:   monotone one took 22 (12 s of walk, from the tuned backstepping run);
@@ -569,7 +572,7 @@ def solve_walk(
     cold: bool | None = None,
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
-    coarse_hz: float | None = COARSE_HZ,
+    coarse_hz: float | None = None,
     fine_starts: int | None = FINE_STARTS,
     progress: Callable[[str], None] | None = None,
 ) -> OptimumResult:
@@ -581,17 +584,18 @@ def solve_walk(
     and the best kept.  ``cold``: also solve from a cold start (the platform at rest); the
     default (None) does so only when no warm start is given.  ``tol``, ``max_iter``: IPOPT's.
 
-    ``coarse_hz``: the multigrid start.  Where ``rate_hz`` is ``r >= 2`` times ``coarse_hz``
-    (rounded) and ``r`` divides the number of intervals, every start is solved on the grid
-    of ``rate_hz / r`` (``r`` times fewer intervals), and only the best coarse solution is
-    solved on the fine grid, started from its states, inputs and multipliers interpolated
-    (:func:`_lift`, IPOPT's warm start): 3-10 fine iterations where a start from a run took
-    15-46 (docs/optimal.md).  The coarse grid's local minima are not always the fine grid's
-    (explore#0: 6 % above), so the ``fine_starts`` starts of least objective are also solved
-    on the fine grid directly (at least one if the lifted solve failed), and the best fine
-    solution kept.  None, or a ``coarse_hz`` not below ``rate_hz / 2``: no coarse grid, the
-    ``fine_starts`` (at least one) starts of least objective solved on the fine grid.
-    ``fine_starts`` None: every start.
+    ``fine_starts``: how many starts are solved on the fine grid (at least one), those of
+    least own objective first (None: every start); the best fine solution is kept.
+
+    ``coarse_hz`` (e.g. :data:`COARSE_HZ`; default None, off): the multigrid start.  Where
+    ``rate_hz`` is ``r >= 2`` times ``coarse_hz`` (rounded) and ``r`` divides the number of
+    intervals, every start is first solved on the grid of ``rate_hz / r`` (``r`` times fewer
+    intervals), and the best coarse solution is solved on the fine grid, started from its
+    states, inputs and multipliers interpolated (:func:`_lift`, IPOPT's warm start): 3-10
+    fine iterations where a start from a run took 15-31 (docs/optimal.md).  The coarse grid's
+    local minima are not always the fine grid's (explore#0: 6 % above), so the
+    ``fine_starts`` are solved on the fine grid besides (none needed if ``fine_starts`` is 0
+    and the lifted solve succeeded).
     ``progress`` is called with a short message before each solve.  Raises
     :class:`OptimumError` naming a bad input.
     """
