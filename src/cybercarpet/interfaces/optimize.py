@@ -53,7 +53,8 @@ controller can reach a lower cost on the platform's bounds: docs/optimal.md says
 
 IPOPT finds local minima: it is started from controllers' runs of the walk (the tuned
 backstepping and cascaded laws of paper 2, and the perceptual and mpc laws where they
-exist), each solved, the best kept (--cold adds a start with the platform at rest). The
+exist); the --fine-starts (2) of least objective are solved, the best kept (--cold adds a
+start with the platform at rest). The
 plan is replayed through the simulator on the platform's bounds without drive lag, dead time
 or tracker error, and summarised like 'simulate'.
 

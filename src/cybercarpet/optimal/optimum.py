@@ -42,10 +42,11 @@ and its cost is at least the problem's minimum.  Lag, dead time and noise only t
 trajectories away.  (Up to the solver: IPOPT finds a local minimum; see the warm starts.)
 
 Warm starts.  IPOPT finds local minima on this problem (issue 8: a cold start came out up to
-25 % above a start from a controller's run).  :func:`solve_walk` therefore starts from each of
-``warm_starts`` -- the records of controllers' runs on the walk (mappings with ``t, x, y,
-theta, v, omega, a, eta``, as :attr:`SimulationResult.data`; :func:`warm_start_runs`
-simulates a few) -- and, if asked, from a cold start, and keeps the best.  A run's own
+25 % above a start from a controller's run).  :func:`solve_walk` therefore starts from the
+``fine_starts`` (2) of least own objective among ``warm_starts`` -- the records of
+controllers' runs on the walk (mappings with ``t, x, y, theta, v, omega, a, eta``, as
+:attr:`SimulationResult.data`; :func:`warm_start_runs` simulates a few) -- and, if asked, a
+cold start, and keeps the best.  A run's own
 trajectory is a feasible point (its delivered accelerations within the bounds, the
 kinematics exact), so the result is never worse than the best start itself: if IPOPT ends
 above a start's own objective, the start's trajectory is kept.
@@ -497,9 +498,9 @@ class OptimumResult:
       the safe radius, since an interior-point method keeps the slacks a hair above 0);
     - ``solver_status``: IPOPT's return status of the solve kept (``"warm start kept"`` when
       IPOPT ended above the start's own objective and the start's trajectory was kept);
-    - ``solve_time_s``, ``iterations``: of all the solves together (one per start);
+    - ``solve_time_s``, ``iterations``: of all the solves together (coarse ones included);
     - ``warm_start``: the start that won (a run's name, or :data:`COLD`);
-    - ``starts``: per start ``(name, start objective, final objective, status, iterations,
+    - ``starts``: per solve ``(name, start objective, final objective, status, iterations,
       seconds)``;
     - ``result``, ``data``: the replay (:class:`~cybercarpet.simulation.SimulationResult`) and
       its channels; ``a``, ``eta``: the plan.
