@@ -910,17 +910,22 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
     measured, with every channel) and their ``data`` handed to ``solve``
     (:func:`cybercarpet.optimal.optimum.solve_walk` unless a test gives another)."""
     walk, warm, rate_hz, platform, start, solve = job
+    kw: dict[str, Any] = {}
     if solve is None:  # written by another part of issue 8: looked up when first needed
         import importlib
 
         solve = importlib.import_module("cybercarpet.optimal.optimum").solve_walk
+        # the yardstick: every start also solved on the fine grid (solve_walk's default
+        # solves one, to stay within a minute; its local minima differ, docs/optimal.md)
+        kw["fine_starts"] = None
     datas = []
     for entry, cls in warm:
         if cls is not None:
             _registry.FEEDBACK_LAWS.setdefault(entry.law, cls)
         datas.append(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
                                    start).data)  # fmt: skip
-    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=tuple(datas))
+    named = tuple((e.label, d) for (e, _), d in zip(warm, datas, strict=True))
+    res = solve(walk.walker, platform, rate_hz=rate_hz, start=start, warm_starts=named, **kw)
     data = res.data
     x, y = np.asarray(data["x"], dtype=float), np.asarray(data["y"], dtype=float)
     max_radius = float(np.max(np.hypot(x, y))) if x.size else math.nan
@@ -932,8 +937,9 @@ def _optimum_job(job: tuple[Walk, tuple[tuple[Entry, Any], ...], float, Any, Sta
     peaks = {"peak_v": peak("v"), "peak_omega": peak("omega"), "peak_a": peak("a"),
              "peak_eta": peak("eta")}  # fmt: skip
     figures = _figures(data, False, False, max_radius, peaks)
-    run = OptimumRun(walk.name, str(res.solver_status), float(res.solve_time_s),
-                     float(res.cost), tuple(e.label for e, _ in warm))  # fmt: skip
+    objective = float(getattr(res, "objective", res.cost))  # the solver's own value
+    run = OptimumRun(walk.name, str(res.solver_status), float(res.solve_time_s), objective,
+                     tuple(e.label for e, _ in warm))  # fmt: skip
     return figures, run
 
 

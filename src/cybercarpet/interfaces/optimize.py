@@ -53,7 +53,8 @@ controller can reach a lower cost on the platform's bounds: docs/optimal.md says
 
 IPOPT finds local minima: it is started from controllers' runs of the walk (the tuned
 backstepping and cascaded laws of paper 2, and the perceptual and mpc laws where they
-exist), each solved, the best kept (--cold adds a start with the platform at rest). The
+exist); the --fine-starts (2) of least objective are solved, the best kept (--cold adds a
+start with the platform at rest). The
 plan is replayed through the simulator on the platform's bounds without drive lag, dead time
 or tracker error, and summarised like 'simulate'.
 
@@ -114,6 +115,13 @@ def add_optimize(subparsers: Any, common: argparse.ArgumentParser) -> None:
                      help="IPOPT's tolerance (default: the library's)")
     sol.add_argument("--max-iter", type=int, default=None, metavar="N",
                      help="IPOPT's iteration limit per start (default: the library's)")
+    sol.add_argument("--fine-starts", type=int, default=2, metavar="N",
+                     help="solve the N starts of least objective (their own, on the --rate "
+                     "grid), keep the best (default: 2)")
+    sol.add_argument("--coarse-rate", type=float, default=0.0, metavar="HZ",
+                     help="multigrid start: solve every start on this coarser grid first (e.g. "
+                     "50), then the best solution on the --rate grid, besides the "
+                     "--fine-starts; 0: off (default)")  # fmt: skip
     out = p.add_argument_group("output")
     out.add_argument("--out", type=_directory, default=None, metavar="DIR",
                      help="write DIR/timeseries.csv, DIR/metrics.json and the plots")
@@ -138,6 +146,10 @@ def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
     _positive("--duration", args.duration)
     _positive("--tol", args.tol)
     _positive("--boundary", args.boundary)
+    if not (math.isfinite(args.coarse_rate) and args.coarse_rate >= 0.0):
+        raise UsageError(f"--coarse-rate must be a finite number >= 0, got {args.coarse_rate:g}")
+    if args.fine_starts < 0:
+        raise UsageError(f"--fine-starts must be >= 0, got {args.fine_starts}")
     if args.max_iter is not None and args.max_iter < 1:
         raise UsageError(f"--max-iter must be >= 1, got {args.max_iter}")
     if args.seed < 0:
@@ -177,7 +189,9 @@ def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
         try:
             res = O.solve_walk(walker, platform, rate_hz=args.rate, start=start,
                                duration_s=duration, warm_starts=runs,
-                               cold=args.cold or not runs, progress=steps, **kw)  # fmt: skip
+                               cold=args.cold or not runs, progress=steps,
+                               coarse_hz=args.coarse_rate or None,
+                               fine_starts=args.fine_starts, **kw)  # fmt: skip
         except ValueError as e:
             raise UsageError(_one_line(e)) from None
     result = res.result

@@ -42,10 +42,11 @@ and its cost is at least the problem's minimum.  Lag, dead time and noise only t
 trajectories away.  (Up to the solver: IPOPT finds a local minimum; see the warm starts.)
 
 Warm starts.  IPOPT finds local minima on this problem (issue 8: a cold start came out up to
-25 % above a start from a controller's run).  :func:`solve_walk` therefore starts from each of
-``warm_starts`` -- the records of controllers' runs on the walk (mappings with ``t, x, y,
-theta, v, omega, a, eta``, as :attr:`SimulationResult.data`; :func:`warm_start_runs`
-simulates a few) -- and, if asked, from a cold start, and keeps the best.  A run's own
+25 % above a start from a controller's run).  :func:`solve_walk` therefore starts from the
+``fine_starts`` (2) of least own objective among ``warm_starts`` -- the records of
+controllers' runs on the walk (mappings with ``t, x, y, theta, v, omega, a, eta``, as
+:attr:`SimulationResult.data`; :func:`warm_start_runs` simulates a few) -- and, if asked, a
+cold start, and keeps the best.  A run's own
 trajectory is a feasible point (its delivered accelerations within the bounds, the
 kinematics exact), so the result is never worse than the best start itself: if IPOPT ends
 above a start's own objective, the start's trajectory is kept.
@@ -104,12 +105,44 @@ BOUND_MARGIN = 1e-6
 COLD = "cold"
 #: The channels a warm start must have (as :attr:`SimulationResult.data`).
 WARM_START_CHANNELS = ("t", "x", "y", "theta", "v", "omega", "a", "eta")
-#: How the intervals' functions are mapped (CasADi ``Function.map``): over threads, one per
-#: core of a small machine.
-MAP = ("thread", 2)
+#: How the intervals' functions are mapped (CasADi ``Function.map``): serially -- measured at
+#: 3,000 intervals on a shared 2-core machine, two threads took 4.1 s of function evaluations
+#: against 3.0 s serially (they compete with MUMPS and with the other processes).
+MAP = ("serial",)
 #: IPOPT's defaults here: tolerance and iteration limit of one solve.
 DEFAULT_TOL = 1e-8
 DEFAULT_MAX_ITER = 500
+#: The coarse grid of the multigrid start [Hz] (:func:`solve_walk`'s ``coarse_hz``, off by
+#: default): every start is solved on it, the best solution (primal and dual) interpolated to
+#: the fine grid and solved there.
+COARSE_HZ = 50.0
+#: How many starts (those of least own objective) :func:`solve_walk` solves on the fine grid:
+#: two, measured on three 60 s walks at 250 Hz (docs/optimal.md): the best minimum of all
+#: starts on each, in 28-45 s, where the multigrid start took as long and missed it by 6 % on
+#: explore#0.
+FINE_STARTS = 2
+#: IPOPT's options for every solve (measured on explore#0 at 250 Hz, docs/optimal.md):
+#: - the adaptive barrier update (Nocedal, Waechter, Waltz 2009): 17 iterations where the
+#:   monotone one took 22 (12 s of walk, from the tuned backstepping run);
+#: - no bound relaxation: with IPOPT's default (1e-8) the slacks ``sigma_k`` went to -1e-8
+#:   and earned the objective a negative penalty (-1e-5, 3e-5 relative);
+#: - MUMPS without its weighted-matching permutation (MC64) and with the AMD ordering: its
+#:   analysis of the 200,000-row KKT matrix of a 60 s walk took 4-10 s per solve with the
+#:   defaults, 0.1 s so (the matrix is block-banded: there is nothing to match or reorder
+#:   cleverly); the factorisations are as fast and the iterations the same.
+IPOPT_OPTIONS: dict[str, Any] = {
+    "ipopt.mu_strategy": "adaptive", "ipopt.bound_relax_factor": 0.0,
+    "ipopt.mumps_permuting_scaling": 0, "ipopt.mumps_pivot_order": 0,
+}  # fmt: skip
+#: IPOPT's options for the fine solve of the multigrid start, started from the coarse
+#: solution's primal and dual values (IPOPT's warm start): a small initial barrier and
+#: starting values kept (nearly) where they are, as they come from a solution.
+WARM_OPTIONS: dict[str, Any] = {
+    "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+    "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
+    "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
+    "ipopt.warm_start_mult_bound_push": 1e-9,
+}  # fmt: skip
 
 
 class OptimumError(ValueError):
@@ -191,6 +224,7 @@ class _Problem:
     """The NLP of one walk (module doc), built once, solved from every start."""
 
     solver: Any
+    warm_solver: Any  # the same NLP, IPOPT started from given primal and dual values
     n: int
     lbx: np.ndarray
     ubx: np.ndarray
@@ -239,7 +273,7 @@ def _sparse(nrow: int, ncol: int, rows: np.ndarray, cols: np.ndarray, values: An
 
 
 def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, tol: float,
-         max_iter: int) -> _Problem:  # fmt: skip
+         max_iter: int, extra: Mapping[str, Any] | None = None) -> _Problem:  # fmt: skip
     """The NLP of the module doc, with its derivatives assembled interval by interval.
 
     CasADi could differentiate the whole problem, but its Hessian of the mapped intervals
@@ -312,7 +346,11 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
         "hess_lag": ca.Function("nlp_hess_l", [z, p_sym, lam_f, lam_g], [hess],
                                 ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
     }  # fmt: skip
-    solver = ca.nlpsol("optimum", "ipopt", {"x": z, "p": p_sym, "f": f, "g": g}, opts)
+    opts.update(IPOPT_OPTIONS)
+    opts.update(extra or {})
+    nlp = {"x": z, "p": p_sym, "f": f, "g": g}
+    solver = ca.nlpsol("optimum", "ipopt", nlp, opts)
+    warm_solver = ca.nlpsol("optimum_warm", "ipopt", nlp, {**opts, **WARM_OPTIONS})
     # bounds of z = (vec X, vec U, sigma), the profile's made BOUND_MARGIN tighter
     shrink = 1.0 - BOUND_MARGIN
     xl, xu = bounds.state_bounds()
@@ -332,8 +370,8 @@ def _nlp(walker: Walker, bounds: Bounds, rate_hz: float, start: Start, n: int, t
     p = np.transpose(wst, (0, 2, 1)).ravel()
     objective = ca.Function("J", [z, p_sym], [f])
     model_cost = ca.Function("cost", [z, p_sym], [ca.sum2(l_k) / n])
-    return _Problem(solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0, bounds,
-                    DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
+    return _Problem(solver, warm_solver, n, lbx, ubx, lbg, ubg, p, objective, model_cost, s0,
+                    bounds, DEFAULT_THRESHOLDS.safe_radius_m**2)  # fmt: skip
 
 
 def _pack(prob: _Problem, X: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -395,17 +433,55 @@ class _Solve:
     iterations: int
     time_s: float
     start_objective: float
+    lam_x: np.ndarray | None = field(default=None, repr=False)
+    lam_g: np.ndarray | None = field(default=None, repr=False)
 
 
-def _solve(prob: _Problem, name: str, z0: np.ndarray) -> _Solve:
+def _solve(prob: _Problem, name: str, z0: np.ndarray,
+           duals: tuple[np.ndarray, np.ndarray] | None = None) -> _Solve:
+    """IPOPT from ``z0``; with ``duals`` (``lam_x``, ``lam_g``), IPOPT's warm start from
+    them (:data:`WARM_OPTIONS`)."""
     j0 = float(prob.objective(z0, prob.p))
+    solver = prob.solver if duals is None else prob.warm_solver
+    kw = {} if duals is None else {"lam_x0": duals[0], "lam_g0": duals[1]}
     t0 = time.perf_counter()
-    sol = prob.solver(x0=z0, p=prob.p, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg, ubg=prob.ubg)
+    sol = solver(x0=z0, p=prob.p, lbx=prob.lbx, ubx=prob.ubx, lbg=prob.lbg, ubg=prob.ubg, **kw)
     elapsed = time.perf_counter() - t0
-    st = prob.solver.stats()
+    st = solver.stats()
     z = np.asarray(sol["x"]).ravel()
     return _Solve(name, z, float(sol["f"]), str(st.get("return_status", "unknown")),
-                  int(st.get("iter_count", -1)), elapsed, j0)  # fmt: skip
+                  int(st.get("iter_count", -1)), elapsed, j0,
+                  np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+
+
+def _lift(coarse: _Problem, fine: _Problem, s: _Solve) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:  # fmt: skip
+    """The coarse solution ``s`` on the fine grid (``fine.n = r coarse.n``): the states and
+    the costates (the defects' multipliers, ``dJ/ds``, independent of the grid) linear in
+    time between the coarse samples, the inputs held over each coarse interval; the
+    multipliers of the per-sample constraints (bounds, radius), whose share of the objective
+    is ``h / T``, divided by ``r``.  Returns ``(z, lam_x, lam_g)``."""
+    m, n = coarse.n, fine.n
+    r = n // m
+    tc, tf = np.arange(m + 1) * r, np.arange(n + 1)
+
+    def states(a: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(tf, tc, a[:, i]) for i in range(a.shape[1])])
+
+    X, U = _unpack(coarse, s.z)
+    z = _pack(fine, states(X), np.repeat(U, r, axis=0))
+    assert s.lam_x is not None and s.lam_g is not None
+    lx, lg = s.lam_x, s.lam_g
+    nxc, nuc = NX * (m + 1), NU * m
+    lxs = states(lx[:nxc].reshape(m + 1, NX)) / r
+    lxs[0] = lx[:NX]  # s_0 is fixed: its multiplier is dJ/ds_0
+    lxu = np.repeat(lx[nxc : nxc + nuc].reshape(m, NU), r, axis=0) / r
+    lxsig = np.interp(tf, tc, lx[nxc + nuc :]) / r
+    costate = lg[: NX * m].reshape(m, NX)  # defect k: s_(k+1)
+    lgd = np.column_stack([np.interp(tf[1:], tc[1:], costate[:, i]) for i in range(NX)])
+    lgr = np.interp(tf, tc, lg[NX * m :]) / r
+    return (z, np.concatenate([lxs.ravel(), lxu.ravel(), lxsig]),
+            np.concatenate([lgd.ravel(), lgr]))
 
 
 # --- the result ------------------------------------------------------------------------------
@@ -422,9 +498,9 @@ class OptimumResult:
       the safe radius, since an interior-point method keeps the slacks a hair above 0);
     - ``solver_status``: IPOPT's return status of the solve kept (``"warm start kept"`` when
       IPOPT ended above the start's own objective and the start's trajectory was kept);
-    - ``solve_time_s``, ``iterations``: of all the solves together (one per start);
+    - ``solve_time_s``, ``iterations``: of all the solves together (coarse ones included);
     - ``warm_start``: the start that won (a run's name, or :data:`COLD`);
-    - ``starts``: per start ``(name, start objective, final objective, status, iterations,
+    - ``starts``: per solve ``(name, start objective, final objective, status, iterations,
       seconds)``;
     - ``result``, ``data``: the replay (:class:`~cybercarpet.simulation.SimulationResult`) and
       its channels; ``a``, ``eta``: the plan.
@@ -451,6 +527,18 @@ class OptimumResult:
     def success(self) -> bool:
         return self.solver_status in ("Solve_Succeeded", "Solved_To_Acceptable_Level",
                                       "warm start kept")  # fmt: skip
+
+
+def _ok(s: _Solve) -> bool:
+    return math.isfinite(s.objective) and s.status in ("Solve_Succeeded",
+                                                       "Solved_To_Acceptable_Level")
+
+
+def _best(solves: Sequence[_Solve]) -> _Solve:
+    """The solve with the least objective among those that succeeded (else among the
+    finite ones, else the first)."""
+    pool = [s for s in solves if _ok(s)] or [s for s in solves if math.isfinite(s.objective)]
+    return min(pool, key=lambda s: s.objective) if pool else solves[0]
 
 
 def _check(walker: Walker, rate_hz: float, duration_s: float | None, tol: float,
@@ -485,6 +573,8 @@ def solve_walk(
     cold: bool | None = None,
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
+    coarse_hz: float | None = None,
+    fine_starts: int | None = FINE_STARTS,
     progress: Callable[[str], None] | None = None,
 ) -> OptimumResult:
     """The offline optimum of ``walker`` on ``platform``'s bounds (module doc), replayed.
@@ -494,6 +584,19 @@ def solve_walk(
     :attr:`SimulationResult.data`, e.g. from :func:`warm_start_runs`); each is solved from
     and the best kept.  ``cold``: also solve from a cold start (the platform at rest); the
     default (None) does so only when no warm start is given.  ``tol``, ``max_iter``: IPOPT's.
+
+    ``fine_starts``: how many starts are solved on the fine grid (at least one), those of
+    least own objective first (None: every start); the best fine solution is kept.
+
+    ``coarse_hz`` (e.g. :data:`COARSE_HZ`; default None, off): the multigrid start.  Where
+    ``rate_hz`` is ``r >= 2`` times ``coarse_hz`` (rounded) and ``r`` divides the number of
+    intervals, every start is first solved on the grid of ``rate_hz / r`` (``r`` times fewer
+    intervals), and the best coarse solution is solved on the fine grid, started from its
+    states, inputs and multipliers interpolated (:func:`_lift`, IPOPT's warm start): 3-10
+    fine iterations where a start from a run took 15-31 (docs/optimal.md).  The coarse grid's
+    local minima are not always the fine grid's (explore#0: 6 % above), so the
+    ``fine_starts`` are solved on the fine grid besides (none needed if ``fine_starts`` is 0
+    and the lifted solve succeeded).
     ``progress`` is called with a short message before each solve.  Raises
     :class:`OptimumError` naming a bad input.
     """
@@ -507,6 +610,12 @@ def solve_walk(
         cold = not starts
     if not starts and not cold:
         raise OptimumError("no start: give warm_starts or cold=True")
+    if coarse_hz is not None and not (isinstance(coarse_hz, int | float)
+                                      and math.isfinite(coarse_hz) and coarse_hz > 0):
+        raise OptimumError(f"coarse_hz must be a finite number > 0 or None, got {coarse_hz!r}")
+    if fine_starts is not None and (isinstance(fine_starts, bool)
+                                    or not isinstance(fine_starts, int) or fine_starts < 0):
+        raise OptimumError(f"fine_starts must be an integer >= 0 or None, got {fine_starts!r}")
     bounds = Bounds.of(profile)
     t_build = time.perf_counter()
     prob = _nlp(walker, bounds, float(rate_hz), start, n, float(tol), max_iter)
@@ -514,23 +623,62 @@ def solve_walk(
     guesses = [(name, _start_of(prob, data, float(rate_hz))) for name, data in starts]
     if cold:
         guesses.append((COLD, _cold_start(prob)))
-    solves: list[_Solve] = []
-    for name, z0 in guesses:
+    r = round(rate_hz / coarse_hz) if coarse_hz is not None else 1
+    multigrid = r >= 2 and n % r == 0
+    # the starts solved directly on the fine grid: the fine_starts of least own objective
+    ranked = sorted(guesses, key=lambda g: float(prob.objective(g[1], prob.p)))
+    n_fine = len(ranked) if fine_starts is None else fine_starts
+    solves: list[_Solve] = []  # every solve, coarse ones included (the figures)
+    fine: list[tuple[str, _Solve]] = []  # the fine grid's: (start's name, solve)
+    if multigrid:
+        rate_c = float(rate_hz) / r
+        t_build = time.perf_counter()
+        coarse = _nlp(walker, bounds, rate_c, start, n // r, float(tol), max_iter)
+        build_s += time.perf_counter() - t_build
+        c_guesses = [(name, _start_of(coarse, {c: np.asarray(d[c])[::r] for c in
+                                               WARM_START_CHANNELS}, rate_c))
+                     for name, d in starts]  # fmt: skip
+        if cold:
+            c_guesses.append((COLD, _cold_start(coarse)))
+        c_solves = []
+        for name, z0 in c_guesses:
+            if progress:
+                progress(f"solving from {name} at {rate_c:g} Hz")
+            c_solves.append(_solve(coarse, name, z0))
+        solves += c_solves
+        c_best = _best(c_solves)
         if progress:
-            progress(f"solving from {name}")
-        solves.append(_solve(prob, name, z0))
-    ok = [s for s in solves if math.isfinite(s.objective)
-          and s.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")]  # fmt: skip
-    pool = ok or [s for s in solves if math.isfinite(s.objective)] or solves
-    best = min(pool, key=lambda s: s.objective)
+            progress(f"solving from {c_best.name} via {rate_c:g} Hz at {rate_hz:g} Hz")
+        z0, lam_x, lam_g = _lift(coarse, prob, c_best)
+        s_f = _solve(prob, f"{c_best.name} via {rate_c:g} Hz", z0, (lam_x, lam_g))
+        solves.append(s_f)
+        fine.append((c_best.name, s_f))
+        # the coarse grid's local minima are not the fine grid's (docs/optimal.md): also
+        # solve on the fine grid from the fine_starts starts of least own objective (at
+        # least one if the lifted solve failed)
+        for name, z0 in ranked[: max(n_fine, 0 if _ok(s_f) else 1)]:
+            if progress:
+                progress(f"solving from {name}")
+            s_d = _solve(prob, name, z0)
+            solves.append(s_d)
+            fine.append((name, s_d))
+    else:
+        for name, z0 in ranked[: max(n_fine, 1)]:
+            if progress:
+                progress(f"solving from {name}")
+            s_f = _solve(prob, name, z0)
+            solves.append(s_f)
+            fine.append((name, s_f))
+    best = _best([s for _, s in fine])
+    best_name = next(name for name, s in fine if s is best)
     z, objective, status = best.z, best.objective, best.status
     # never worse than the best start itself: a run's trajectory is feasible (module doc)
-    warm = [(s, z0) for s, (_, z0) in zip(solves, guesses, strict=True) if s.name != COLD]
+    warm = [(float(prob.objective(z0, prob.p)), name, z0) for name, z0 in guesses
+            if name != COLD]  # fmt: skip
     if warm:
-        s_w, z_w = min(warm, key=lambda sz: sz[0].start_objective)
-        if s_w.start_objective < objective:
-            z, objective, status = z_w, s_w.start_objective, "warm start kept"
-            best = s_w
+        j_w, name_w, z_w = min(warm, key=lambda w: w[0])
+        if j_w < objective:
+            z, objective, status, best_name = z_w, j_w, "warm start kept", name_w
     model_cost = float(prob.model_cost(z, prob.p))
     penalty = objective - model_cost
     _, U = _unpack(prob, z)
@@ -545,7 +693,7 @@ def solve_walk(
     return OptimumResult(
         cost=cost, objective=model_cost, penalty=penalty, solver_status=status,
         solve_time_s=float(sum(s.time_s for s in solves)),
-        iterations=int(sum(max(s.iterations, 0) for s in solves)), warm_start=best.name,
+        iterations=int(sum(max(s.iterations, 0) for s in solves)), warm_start=best_name,
         starts=tuple((s.name, s.start_objective, s.objective, s.status, s.iterations, s.time_s)
                      for s in solves),
         result=replay, a=U[:, 0].copy(), eta=U[:, 1].copy(), build_time_s=build_s,
