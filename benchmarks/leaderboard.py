@@ -9,10 +9,13 @@ Usage (from the repository root)::
 What it measures, in one process run:
 
 1. **the bench** -- :func:`cybercarpet.analysis.bench.run_bench` of the ``realistic`` suite
-   (35 walks of 60-90 s) for every paper law at both levels, at its defaults and tuned, on
-   the ``prototype`` platform at the bench's default rate, after one warm-up call that loads
-   the compiled kernels: its wall time (target: under a minute on a 2-core machine), and the
-   samples simulated per second (tuning included);
+   (35 walks of 60-90 s) for every registered law (the papers' at both levels, ``perceptual``
+   and ``mpc``), at its defaults and tuned, with the offline optimum of every walk (the
+   ``optimum`` row and the "cost / optimum" column; ``--no-optimum`` leaves it out), on the
+   ``prototype`` platform at the bench's default rate, after one warm-up call that loads the
+   compiled kernels: its wall time and the samples simulated per second (tuning included).
+   The target, under a minute on a 2-core machine, is that of the papers' laws alone
+   (``--laws papers``: the compiled laws, in the batch simulator);
 2. **the baseline** -- the same suite for one entry (the smooth law at its defaults) run one
    walk at a time through the single-run :func:`cybercarpet.simulation.simulate` (recorded,
    one core), against the same entry in the bench's batch: the ratio of the two rates says
@@ -56,9 +59,10 @@ def load_average() -> list[float] | None:
         return None
 
 
-def measure(suite_name: str = SUITE, platform: str = PLATFORM) -> tuple[Any, dict[str, Any]]:
+def measure(suite_name: str = SUITE, platform: str = PLATFORM, laws: list[str] | None = None,
+            optimum: bool = True) -> tuple[Any, dict[str, Any]]:
     """Run the bench (figure 1) and the baseline (figure 2); the bench's result and the
-    figures."""
+    figures.  ``laws``: None for every registered law."""
     import numba
 
     from cybercarpet.analysis import bench as B
@@ -73,7 +77,8 @@ def measure(suite_name: str = SUITE, platform: str = PLATFORM) -> tuple[Any, dic
     warm = B.build_suite("still", duration_s=0.1)
     B.run_entries(B.default_entries(["smooth", "cascaded"]), warm, profile, rate)
     t0 = time.perf_counter()
-    result = B.run_bench(suite, None, profile, rate)
+    result = B.run_bench(suite, laws, profile, rate, optimum=optimum,
+                         progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     bench_s = time.perf_counter() - t0
 
     entry = B.default_entries(["smooth"])[0]
@@ -104,8 +109,10 @@ def measure(suite_name: str = SUITE, platform: str = PLATFORM) -> tuple[Any, dic
         "rate_hz": rate,
         "entries": len(result.entries),
         "tuning_points": tuned_points,
+        "optimum": optimum,
+        "laws": "all" if laws is None else ",".join(laws),
         "bench_wall_s": bench_s,
-        "target_s": TARGET_S,
+        "target_s": TARGET_S if laws is not None and set(laws) <= set(paper_laws()) else None,
         "samples": total_samples,
         "samples_per_s": total_samples / bench_s,
         "one_entry_batch_s": batch_s,
@@ -113,6 +120,14 @@ def measure(suite_name: str = SUITE, platform: str = PLATFORM) -> tuple[Any, dic
         "ratio_single_over_batch": single_s / batch_s,
     }
     return result, figures
+
+
+def paper_laws() -> list[str]:
+    """The papers' laws: the compiled ones of the registry (not the standalone ones)."""
+    from cybercarpet.control import registry as R
+
+    return [n for n, spec in R.FEEDBACK_LAWS.items() if not spec.standalone()] + list(
+        R.ACCELERATION_LAWS)
 
 
 def readme_text(result: Any, fig: dict[str, Any]) -> str:
@@ -136,7 +151,9 @@ def readme_text(result: Any, fig: dict[str, Any]) -> str:
 
 
 def print_figures(fig: dict[str, Any]) -> None:
-    ok = "PASS" if fig["bench_wall_s"] <= fig["target_s"] else "MISS"
+    target = fig["target_s"]
+    ok = ("no target: not the papers' laws alone" if target is None else
+          f"target <= {target:g} s: {'PASS' if fig['bench_wall_s'] <= target else 'MISS'}")
     print(
         f"cybercarpet bench timing  {fig['date']}\n"
         f"  cores {fig['cpu_count']}, numba threads {fig['numba_threads']}; load average "
@@ -144,7 +161,8 @@ def print_figures(fig: dict[str, Any]) -> None:
         f"1. bench: {fig['suite']} suite ({fig['walks']} walks, {fig['walk_s']:.0f} s each "
         f"controller), {fig['entries']} entries + {fig['tuning_points']} tuning points, "
         f"{fig['platform']} platform, {fig['rate_hz']:g} Hz\n"
-        f"   wall {fig['bench_wall_s']:.1f} s (target <= {fig['target_s']:g} s: {ok}), "
+        f"   laws {fig['laws']}{', with the optimum' if fig['optimum'] else ''}: wall "
+        f"{fig['bench_wall_s']:.1f} s ({ok}), "
         f"{fig['samples_per_s'] / 1e6:.2f} M samples/s\n"
         f"2. one entry (smooth, defaults) on the suite: batch {fig['one_entry_batch_s']:.2f} s, "
         f"single runs one by one {fig['one_entry_single_runs_s']:.2f} s: ratio "
@@ -159,7 +177,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="rewrite the leaderboard between the markers of FILE (default: the "
                          "repository's README.md)")  # fmt: skip
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON to FILE")
+    ap.add_argument("--laws", default=None, metavar="LIST",
+                    help="comma-separated laws, or 'papers' for the papers' laws only (default: "
+                         "every registered law)")  # fmt: skip
+    ap.add_argument("--no-optimum", action="store_true",
+                    help="leave out the offline optimum (its row and the cost / optimum column)")
     args = ap.parse_args(argv)
+    laws = None if args.laws is None else (
+        paper_laws() if args.laws == "papers" else [n for n in args.laws.split(",") if n])
     readme = None if args.readme is None else (README if args.readme == "" else Path(args.readme))
     if readme is not None:
         try:  # before a minute of measuring, not after
@@ -168,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, UnicodeDecodeError, MissingMarker) as e:
             print(f"{ap.prog}: error: --readme: {e}", file=sys.stderr)
             return 2
-    result, fig = measure()
+    result, fig = measure(laws=laws, optimum=not args.no_optimum)
     print_figures(fig)
     if args.json:
         from cybercarpet._files import atomic_open

@@ -41,20 +41,23 @@ from cybercarpet.interfaces.bench import add_bench
 
 # The shared parts of every subcommand live in .common (so that live_cli need not import this
 # module); their names stay importable from here.
-from cybercarpet.interfaces.common import (
+from cybercarpet.interfaces.common import (  # noqa: F401 - re-exported (optimize, tests)
     EXIT_FAILURE,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,  # noqa: F401 - re-exported
+    FIGURE_FORMATS,
     JSON_ERROR_KEYS,
     JSON_KEYS,
     JSON_SOLVER_KEYS,
+    PATH_INTERPOLATIONS,
     PROG,
     UI,
     CLIError,
     Handler,
     RunError,
     UsageError,
+    _check_size,
     _check_writable_dir,
     _directory,
     _Formatter,
@@ -64,7 +67,9 @@ from cybercarpet.interfaces.common import (
     _one_line,
     _Parser,
     _print_summary,
+    _with_platform,
     _write_outputs,
+    load_scenario,
     simulation_summary,
 )
 from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
@@ -83,12 +88,6 @@ if TYPE_CHECKING:
     from cybercarpet.simulation import SimulationResult, Start
     from cybercarpet.walker import Walker
 
-#: The ``--format`` choices of ``simulate`` and ``reproduce``: :data:`cybercarpet.plotting.FORMATS`
-#: (written out here so that ``--help`` need not import matplotlib; a test holds them equal).
-FIGURE_FORMATS = ("png", "pdf", "svg")
-#: The ``--path-interp`` choices: :data:`cybercarpet.scenarios.PATH_INTERPOLATIONS` (written
-#: out here so that ``--help`` need not import numba; a test holds them equal).
-PATH_INTERPOLATIONS = ("spline", "linear")
 
 
 def __getattr__(name: str) -> tuple[str, ...]:
@@ -489,21 +488,6 @@ def _validate_simulate(args: argparse.Namespace) -> None:
         )
 
 
-def _check_size(what: str, duration_s: float, rate_hz: float, substeps: int) -> None:
-    """Refuse a run larger than the limits of :mod:`cybercarpet.limits` (UsageError)."""
-    samples = duration_s * rate_hz
-    if not samples <= _limits.MAX_SAMPLES:
-        raise UsageError(
-            f"{what} {duration_s:g} s: at --rate {rate_hz:g} Hz that is {samples:.3g} samples; "
-            f"a run has at most {_limits.MAX_SAMPLES:,}: shorten the run or lower --rate"
-        )
-    if samples * substeps > _limits.MAX_STEPS:
-        raise UsageError(
-            f"--substeps {substeps} x {samples:.3g} samples is more than "
-            f"{_limits.MAX_STEPS:,} integration steps: use fewer substeps"
-        )
-
-
 def build_controller(args: argparse.Namespace) -> StepController:
     """The controller that the ``simulate`` options describe (the compiled
     :class:`~cybercarpet.control.Controller` of a paper law, or a standalone law's own).
@@ -530,21 +514,6 @@ def build_controller(args: argparse.Namespace) -> StepController:
         )  # fmt: skip
     except ValueError as e:
         raise UsageError(_one_line(e)) from None
-
-
-def load_scenario(
-    spec: str, start_heading_rad: float, seed: int = 0, path_interp: str = "spline"
-) -> Walker:
-    """The walker of ``SCENARIO`` (:func:`cybercarpet.scenarios.resolve_scenario`: a scenario
-    name or a path file, an ambiguous name an error).  Raises :class:`UsageError`."""
-    from cybercarpet.scenarios import ScenarioError, resolve_scenario
-
-    try:
-        return resolve_scenario(
-            spec, start_heading_rad=start_heading_rad, seed=seed, path_interp=path_interp
-        )
-    except ScenarioError as e:
-        raise UsageError(f"SCENARIO: {_one_line(e)}") from None
 
 
 class SimulationFailed(RunError):
@@ -594,15 +563,7 @@ def run_simulation(
         raise UsageError(_one_line(e)) from None
 
 
-def _with_platform(summary: dict[str, object], platform: str) -> dict[str, object]:
-    """``summary`` with the platform profile's name after ``rate_hz``."""
-    out: dict[str, object] = {}
-    for key, value in summary.items():
-        out[key] = value
-        if key == "rate_hz":
-            out["platform"] = platform
-    out.setdefault("platform", platform)
-    return out
+
 
 
 def cmd_simulate(args: argparse.Namespace, ui: UI) -> int:

@@ -19,11 +19,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, NoReturn
 
+from cybercarpet import limits as _limits  # numba-free: the bounds of a run
 from cybercarpet.analysis.metrics import FELT_METRICS
 from cybercarpet.interfaces.progress import Status, StepProgress
 
 if TYPE_CHECKING:
     from cybercarpet.simulation import SimulationResult
+    from cybercarpet.walker import Walker
 
 PROG = "cybercarpet"
 
@@ -271,3 +273,52 @@ def _print_summary(ui: UI, s: dict[str, Any], description: str, boundary_m: floa
     ui.print(f"peaks      {peaks}, apparent acceleration {s['peak_apparent_accel']:.3f} m/s^2")
     for line in s.get("warnings", []):
         ui.print(f"warning    {line}")
+
+
+#: The ``--format`` choices of ``simulate`` and ``reproduce``: :data:`cybercarpet.plotting.FORMATS`
+#: (written out here so that ``--help`` need not import matplotlib; a test holds them equal).
+FIGURE_FORMATS = ("png", "pdf", "svg")
+#: The ``--path-interp`` choices: :data:`cybercarpet.scenarios.PATH_INTERPOLATIONS` (written
+#: out here so that ``--help`` need not import numba; a test holds them equal).
+PATH_INTERPOLATIONS = ("spline", "linear")
+
+
+def _check_size(what: str, duration_s: float, rate_hz: float, substeps: int) -> None:
+    """Refuse a run larger than the limits of :mod:`cybercarpet.limits` (UsageError)."""
+    samples = duration_s * rate_hz
+    if not samples <= _limits.MAX_SAMPLES:
+        raise UsageError(
+            f"{what} {duration_s:g} s: at --rate {rate_hz:g} Hz that is {samples:.3g} samples; "
+            f"a run has at most {_limits.MAX_SAMPLES:,}: shorten the run or lower --rate"
+        )
+    if samples * substeps > _limits.MAX_STEPS:
+        raise UsageError(
+            f"--substeps {substeps} x {samples:.3g} samples is more than "
+            f"{_limits.MAX_STEPS:,} integration steps: use fewer substeps"
+        )
+
+
+def load_scenario(
+    spec: str, start_heading_rad: float, seed: int = 0, path_interp: str = "spline"
+) -> Walker:
+    """The walker of ``SCENARIO`` (:func:`cybercarpet.scenarios.resolve_scenario`: a scenario
+    name or a path file, an ambiguous name an error).  Raises :class:`UsageError`."""
+    from cybercarpet.scenarios import ScenarioError, resolve_scenario
+
+    try:
+        return resolve_scenario(
+            spec, start_heading_rad=start_heading_rad, seed=seed, path_interp=path_interp
+        )
+    except ScenarioError as e:
+        raise UsageError(f"SCENARIO: {_one_line(e)}") from None
+
+
+def _with_platform(summary: dict[str, object], platform: str) -> dict[str, object]:
+    """``summary`` with the platform profile's name after ``rate_hz``."""
+    out: dict[str, object] = {}
+    for key, value in summary.items():
+        out[key] = value
+        if key == "rate_hz":
+            out["platform"] = platform
+    out.setdefault("platform", platform)
+    return out

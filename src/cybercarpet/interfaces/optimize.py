@@ -78,7 +78,7 @@ def _epilog() -> str:
 
 def add_optimize(subparsers: Any, common: argparse.ArgumentParser) -> None:
     """Register ``optimize``."""
-    from cybercarpet.interfaces.cli import FIGURE_FORMATS, PATH_INTERPOLATIONS
+    from cybercarpet.interfaces.common import FIGURE_FORMATS, PATH_INTERPOLATIONS
 
     p = subparsers.add_parser(
         "optimize",
@@ -139,7 +139,7 @@ def _positive(option: str, value: float | None) -> None:
 
 def cmd_optimize(args: argparse.Namespace, ui: UI) -> int:
     """Handler of ``optimize``."""
-    from cybercarpet.interfaces.cli import _check_size, _with_platform, load_scenario
+    from cybercarpet.interfaces.common import _check_size, _with_platform, load_scenario
     from cybercarpet.plant.profiles import PlatformError, load_platform
 
     _positive("--rate", args.rate)
