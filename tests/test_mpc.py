@@ -259,3 +259,35 @@ def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
     finally:
         ctl.close()
     assert not any(t.name == "mpc-solver" and t.is_alive() for t in threading.enumerate())
+
+
+def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum():
+    """The MPC's distance to the offline optimum is what it does not know: with the walker's
+    future given exactly (Preview, a yardstick only) its cost approaches the optimum's as the
+    horizon grows (measured here: 1.08 at 1 s, 1.03 at 3 s; with its own prediction 1.9).
+
+    8 s of the sudden-stop walk at 50 Hz (control and MPC; 400 samples, the optimum in about
+    a second) on the lag-free prototype (the optimum's own platform: the same bounds, no
+    drive lag, a perfect tracker); the optimum warm-started from the MPC runs themselves, as
+    the bench does, so that it is below each (IPOPT's local minima otherwise)."""
+    from cybercarpet.optimal import optimum as O
+
+    walk = _walk("sudden-stop", 8.0)
+    lf = O.lag_free("prototype")
+    runs = {}
+    for name, law, preview in (
+        ("own prediction", MpcLaw(horizon_s=1.5, intervals=15), None),
+        ("perfect, 1 s", MpcLaw(horizon_s=1.0, intervals=10), True),
+        ("perfect, 3 s", MpcLaw(horizon_s=3.0, intervals=30), True),
+    ):
+        prev = M.Preview(walk, START.theta_rad, START.theta_w_rad) if preview else None
+        ctl = M.MpcController(law, rate_hz=50.0, platform=lf, preview=prev)
+        runs[name] = simulate(walk, ctl, start=START, platform=lf).data
+    opt = O.solve_walk(walk, "prototype", rate_hz=50.0, start=START,
+                       warm_starts=list(runs.items()))
+    ratio = {k: felt_metrics(d)["cost"] / opt.cost for k, d in runs.items()}
+    print("cost / optimum:", {k: round(v, 4) for k, v in ratio.items()})
+    assert all(r >= 1.0 - 1e-3 for r in ratio.values())  # the optimum is a lower bound
+    assert ratio["perfect, 3 s"] < ratio["perfect, 1 s"]
+    assert ratio["perfect, 3 s"] < 1.05
+    # with its own (causal) prediction it is above both: the gap is the information
