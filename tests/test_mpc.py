@@ -291,3 +291,25 @@ def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum(
     assert ratio["perfect, 3 s"] < ratio["perfect, 1 s"]
     assert ratio["perfect, 3 s"] < 1.05
     # with its own (causal) prediction it is above both: the gap is the information
+
+
+def test_the_batch_runs_it_across_processes_as_simulate_does():
+    """simulate_batch with a controller numba cannot host: every run a simulate() call in a
+    worker process (the MPC pickles as what builds it), the same figures as one by one."""
+    import pickle
+
+    from cybercarpet.simulation import simulate_batch
+
+    walks = [_walk("sidestep", 2.0), _walk("jog", 2.0)]
+    ctl = MpcLaw().build(rate_hz=RATE_HZ, platform="prototype")
+    assert isinstance(pickle.loads(pickle.dumps(ctl)), M.MpcController)
+    res = simulate_batch(walks, ctl, START, platform="prototype", seeds=[3, 4], record=True,
+                         workers=2)
+    assert res.records is not None
+    for i, w in enumerate(walks):
+        one = simulate(w, MpcLaw().build(rate_hz=RATE_HZ, platform="prototype"), start=START,
+                       platform="prototype", seed=3 + i)
+        np.testing.assert_array_equal(res.records[i]["x"], one["x"])
+        assert res.max_radius[i] == float(np.hypot(one["x"], one["y"]).max())
+        assert res.peak_a[i] == one.metrics()["peak_a"]
+    assert not res.singular.any() and not res.diverged.any()

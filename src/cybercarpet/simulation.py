@@ -1186,7 +1186,7 @@ def _record_selection(record: bool | Sequence[str]) -> np.ndarray | None:
 
 def simulate_batch(
     walkers: Sequence[Walker] | Walker,
-    controllers: Sequence[Controller] | Controller,
+    controllers: Sequence[StepController] | StepController,
     starts: Sequence[Start] | Start | None = None,
     duration_s: float | None = None,
     substeps: int = 1,
@@ -1195,6 +1195,7 @@ def simulate_batch(
     platform: PlatformProfile | str = IDEAL,
     seeds: Sequence[int] | int | None = None,
     record: bool | Sequence[str] = False,
+    workers: int | None = None,
 ) -> BatchResult:
     """Simulate many independent closed loops in one parallel call.
 
@@ -1212,6 +1213,14 @@ def simulate_batch(
     per channel per sample per run are held at once).  A loop whose decoupling law meets its
     singularity stops there and is flagged in ``singular``; one whose state or command stops
     being finite stops there and is flagged in ``diverged``.
+
+    Compiled controllers (:class:`~cybercarpet.control.Controller`) run in the compiled
+    loops on threads over all cores.  Any other
+    :class:`~cybercarpet.control.interface.StepController` (a law written in Python, the
+    MPC) cannot run inside numba: if any controller of the batch is one, every run is a
+    :func:`simulate` call, spread over ``workers`` processes (None: one per core; 1: in this
+    process) -- the controllers must pickle (the MPC rebuilds its solver in the worker).
+    The result is the same either way.
     """
     sizes = {len(x) for x in (walkers, controllers, starts) if isinstance(x, Sequence)}
     if isinstance(seeds, Sequence):
@@ -1222,16 +1231,12 @@ def simulate_batch(
         )
     n = sizes.pop() if sizes else 1
     ws: list[Walker] = list(walkers) if isinstance(walkers, Sequence) else [walkers] * n
-    cs: list[Controller] = (
+    cs: list[Any] = (
         list(controllers) if isinstance(controllers, Sequence) else [controllers] * n
     )
     ss: list[Start] = list(starts) if isinstance(starts, Sequence) else [starts or Start()] * n
     for c in cs:
-        if not isinstance(c, Controller):
-            raise TypeError(
-                f"simulate_batch runs compiled controllers (Controller) only, got "
-                f"{type(c).__name__}; run other controllers with simulate()"
-            )
+        _check_step_controller(c)
     rates = {c.rate_hz for c in cs}
     if len(rates) != 1:
         raise ValueError(f"all controllers of a batch must share one rate_hz, got {sorted(rates)}")
@@ -1245,6 +1250,9 @@ def simulate_batch(
         steps = np.full(n, _n_steps(float(duration_s), rate, limit), dtype=np.int64)
     sub = _check_substeps(substeps, int(steps.max()))
     seed_list = [_check_seed(x) for x in _per_run(0 if seeds is None else seeds, n, "seeds")]
+    if not all(isinstance(c, Controller) for c in cs):
+        return _process_batch(ws, cs, ss, steps, rate, sub, delay_cycles, profile, seed_list,
+                              sel, workers)  # fmt: skip
     P = np.ascontiguousarray(np.stack([c.params for c in cs]))
     P.flags.writeable = False  # read-only, as Controller.params: the single runs' signature
     C = np.zeros((n, _k.N_CSTATE))
@@ -1313,6 +1321,68 @@ def simulate_batch(
         tracker_accepted=metrics[:, MT_ACCEPTED],
         tracker_rejected=metrics[:, MT_REJECTED],
         records=records,
+        platform=profile.name,
+    )
+
+
+def _one_run(job: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """One run of :func:`_process_batch` (in a worker process): ``(metrics, final state,
+    record)``, the run cut short where it was (singular, diverged) as in the compiled batch."""
+    walker, controller, start, duration_s, substeps, delay, profile, seed, names = job
+    try:
+        res = simulate(walker, controller, duration_s, start, substeps, delay_cycles=delay,
+                       platform=profile, seed=seed)  # fmt: skip
+    except (SingularityError, DivergenceError) as e:
+        res = e.result  # type: ignore[union-attr]  # both carry the run so far
+    close = getattr(controller, "close", None)
+    if callable(close):
+        close()
+    rec = {nm: np.asarray(res[nm]) for nm in names} if names else {}
+    return np.asarray(res.metrics_raw), np.asarray(res.final_state), rec
+
+
+def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.ndarray,
+                   rate: float, substeps: int, delay_cycles: int | None,
+                   profile: PlatformProfile, seeds: list[int], sel: np.ndarray | None,
+                   workers: int | None) -> BatchResult:
+    """:func:`simulate_batch` of controllers that are not all compiled: one :func:`simulate`
+    per run, across ``workers`` processes (:class:`~concurrent.futures.ProcessPoolExecutor`;
+    1: in this process)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    n = len(ws)
+    names = [CHANNELS[i] for i in sel] if sel is not None else []
+    jobs = [(ws[i], cs[i], ss[i], int(steps[i]) / rate, substeps, delay_cycles, profile,
+             seeds[i], names) for i in range(n)]  # fmt: skip
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be an integer >= 1 (or None: every core), got "
+                         f"{workers!r}")  # fmt: skip
+    if workers == 1 or n == 1:
+        out = [_one_run(j) for j in jobs]
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
+            out = list(pool.map(_one_run, jobs))
+    metrics = np.stack([m for m, _, _ in out])
+    final = np.stack([f for _, f, _ in out])
+    samples = np.maximum(metrics[:, MT_SAMPLES], 1.0)
+    return BatchResult(
+        max_radius=metrics[:, MT_MAX_R],
+        peak_v=metrics[:, MT_PEAK_V],
+        peak_omega=metrics[:, MT_PEAK_W],
+        peak_a=metrics[:, MT_PEAK_A],
+        peak_eta=metrics[:, MT_PEAK_ETA],
+        peak_apparent_accel=metrics[:, MT_PEAK_APP],
+        singular=metrics[:, MT_STATUS] == STATUS_SINGULAR,
+        diverged=metrics[:, MT_STATUS] == STATUS_DIVERGED,
+        final_state=final,
+        n_steps=int(steps.max()),
+        steps=steps,
+        limited_fraction=metrics[:, MT_LIMITED] / samples,
+        tracker_accepted=metrics[:, MT_ACCEPTED],
+        tracker_rejected=metrics[:, MT_REJECTED],
+        records=tuple(r for _, _, r in out) if sel is not None else None,
         platform=profile.name,
     )
 

@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 from cybercarpet.control.interface import Command, Measurement
 from cybercarpet.control.registry import register
 from cybercarpet.control.specs import FeedbackSpec
-from cybercarpet.estimation import MotionEstimate, _clamp2, motion_observer_update
+from cybercarpet.motion_observer import MotionEstimate, motion_observer_update
+from cybercarpet.motion_observer import clamp2 as _clamp2
 
 if TYPE_CHECKING:
     from cybercarpet.plant.profiles import PlatformProfile

@@ -32,7 +32,7 @@ class MpcLaw(FeedbackSpec):
     second), ``intervals`` (shooting intervals over the horizon: the first lasts one update
     period, the others share the rest equally), ``observer_rad_s`` and ``gate_m`` (bandwidth
     and outlier gate of the walker's velocity-and-acceleration observer,
-    :func:`cybercarpet.estimation.motion_observer_update`, shared with the perceptual law),
+    :func:`cybercarpet.motion_observer.motion_observer_update`, shared with the perceptual law),
     ``accel_tau_s`` (the walker is predicted to go on accelerating as estimated, decaying
     with this time constant: ``W(tau) = W + accel_tau_s (1 - exp(-tau / accel_tau_s)) A``; 0:
     constant velocity),

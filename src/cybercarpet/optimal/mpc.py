@@ -15,7 +15,7 @@ with ``l`` the benchmark's stage cost (:func:`cybercarpet.analysis.metrics.stage
 terminal term the cost-to-go of the walker's relative motion as a double integrator (the
 Riccati solution with the cost's weights) and the walker predicted from the velocity and
 acceleration observer shared with the perceptual law
-(:func:`cybercarpet.estimation.motion_observer_update`): its velocity in virtual-world axes
+(:func:`cybercarpet.motion_observer.motion_observer_update`): its velocity in virtual-world axes
 ``W(tau) = W_hat + tau_a (1 - exp(-tau / tau_a)) A_hat`` (``W = Rot(theta) V`` in the
 controller's virtual frame ``phi = -theta``; the estimated acceleration goes on, decaying
 with ``tau_a = accel_tau_s``), starting from the estimate carried over the tracker's latency.
@@ -50,8 +50,8 @@ import numpy as np
 from cybercarpet.analysis.metrics import DEFAULT_THRESHOLDS, OMEGA_WEIGHT
 from cybercarpet.control.interface import Command, Measurement
 from cybercarpet.control.predictive import MpcLaw
-from cybercarpet.estimation import MotionEstimate, motion_observer_update
 from cybercarpet.limits import PLAUSIBLE
+from cybercarpet.motion_observer import MotionEstimate, motion_observer_update
 from cybercarpet.optimal import model as _m
 
 __all__ = ["MpcController", "MpcState", "SolveStats", "fallback_command"]
@@ -87,7 +87,7 @@ class SolveStats:
 class MpcState:
     """The controller's state between cycles (immutable: :meth:`MpcController.step` returns a
     new one).  ``est``: the walker's position, velocity and acceleration estimate at the
-    last tracker sample (:class:`cybercarpet.estimation.MotionEstimate`); ``since``: control
+    last tracker sample (:class:`cybercarpet.motion_observer.MotionEstimate`); ``since``: control
     cycles since that sample; ``setpoint``: the drives' velocity set-points the commands
     so far add up to (sampling rule, step 5; None before the first); ``cycle``: control cycles
     stepped; ``plan_cycle``:
@@ -384,6 +384,7 @@ class MpcController:
             raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
         self.law = law
         self._rate = float(rate_hz)
+        self._platform = platform
         self.bounds = _finite_bounds(_m.Bounds.of(platform))
         self.cycles_per_update = max(1, round(self._rate / law.mpc_rate_hz))
         from cybercarpet.plant.profiles import load_platform
@@ -410,6 +411,11 @@ class MpcController:
         #: the live loop's solver beside the cycle (None: solved within the step)
         self.background = _Background(self.problem) if background else None
         self._reported = 0  # solves reported by solver_record
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        """Pickled as what builds it (law, rate, platform, preview): the solver is rebuilt
+        where it is unpickled (a worker process of the batch), the figures start afresh."""
+        return (_rebuild, (self.law, self._rate, self._platform, self.preview))
 
     def start_background(self) -> None:
         """Solve beside the cycle from now on (the live loop calls this before its first
@@ -471,7 +477,7 @@ class MpcController:
 
     def _observe(self, st: MpcState, m: Measurement) -> MpcState:
         """The walker's velocity and acceleration observer shared with the perceptual law
-        (:func:`cybercarpet.estimation.motion_observer_update`), on a new tracker sample;
+        (:func:`cybercarpet.motion_observer.motion_observer_update`), on a new tracker sample;
         ``since`` counts the control cycles since that sample."""
         law = self.law
         est = motion_observer_update(st.est, m.t_s, m.x_m, m.y_m, math.cos(m.theta_rad),
@@ -625,3 +631,8 @@ class MpcController:
         w_sp = _clip(w_sp + eta * self.dt_s, b.omega_max_rad_s) if math.isfinite(w_sp) else 0.0
         cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, v_sp, w_sp, st.est.vwx, st.est.vwy, 1.0)
         return cmd, replace(st, cycle=st.cycle + 1, since=st.since + 1, setpoint=(v_sp, w_sp))
+
+
+def _rebuild(law: MpcLaw, rate_hz: float, platform: Any, preview: Preview | None) -> MpcController:
+    """:meth:`MpcController.__reduce__`'s constructor."""
+    return MpcController(law, rate_hz=rate_hz, platform=platform, preview=preview)
