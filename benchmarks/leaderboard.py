@@ -180,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--laws", default=None, metavar="LIST",
                     help="comma-separated laws, or 'papers' for the papers' laws only (default: "
                          "every registered law)")  # fmt: skip
+    ap.add_argument("--out", metavar="DIR", default=None,
+                    help="also write the bench's outputs (leaderboard, runs.csv for "
+                         "benchmarks.targets, pareto.png) into DIR")  # fmt: skip
     ap.add_argument("--no-optimum", action="store_true",
                     help="leave out the offline optimum (its row and the cost / optimum column)")
     args = ap.parse_args(argv)
@@ -195,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     result, fig = measure(laws=laws, optimum=not args.no_optimum)
     print_figures(fig)
+    if args.out:
+        from cybercarpet.analysis.bench import write_outputs
+
+        write_outputs(result, Path(args.out))
     if args.json:
         from cybercarpet._files import atomic_open
 

@@ -1362,6 +1362,9 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
     if workers == 1 or n == 1:
         out = [_one_run(j) for j in jobs]
     else:
+        # two periods here first: the workers inherit the kernels that loads (or compiles:
+        # 40 s each from an empty cache otherwise)
+        _one_run((ws[0], cs[0], ss[0], 2.0 / rate, substeps, delay_cycles, profile, seeds[0], []))
         with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
             out = list(pool.map(_one_run, jobs))
     metrics = np.stack([m for m, _, _ in out])

@@ -504,6 +504,13 @@ def _spec_class(entry: Entry) -> Any:
     return _registry.FEEDBACK_LAWS[entry.law]
 
 
+def _warm_python_job(job: tuple[Walk, Entry, Any, float, Any, Start]) -> None:
+    """:func:`_python_job` for two control periods of its walk (loads the kernels)."""
+    walk, entry, cls, rate_hz, platform, start = job
+    short = type(walk.walker)(walk.walker.name, walk.walker.table, 2.0 / rate_hz)
+    _python_job((Walk(walk.scenario, walk.seed, short), entry, cls, rate_hz, platform, start))
+
+
 def _python_job(job: tuple[Walk, Entry, Any, float, Any, Start]) -> tuple[str, dict[str, float]]:
     """One run of a standalone law, in a worker process: the controller is built here from
     the picklable entry (a solver's objects, e.g. CasADi's, do not pickle)."""
@@ -528,11 +535,15 @@ def _workers(workers: int | None, n_jobs: int) -> int:
 
 
 def _in_processes(fn: Callable[[Any], Any], jobs: Sequence[Any], names: Sequence[str],
-                  workers: int | None) -> list[Any]:
+                  workers: int | None, warm: Callable[[Any], Any] | None = None) -> list[Any]:
     """``[fn(job) for job in jobs]``, across ``workers`` processes
     (:class:`~concurrent.futures.ProcessPoolExecutor`; 1: in this process, in order).  What a
-    job raises is raised again as :class:`BenchRunError` naming ``names[i]``."""
+    job raises is raised again as :class:`BenchRunError` naming ``names[i]``.  ``warm(job)``,
+    if given, runs once here before the workers start, so that they inherit what it compiled
+    (numba's kernels, compiled in each worker otherwise: 40 s each from an empty cache)."""
     n = _workers(workers, len(jobs))
+    if n > 1 and warm is not None and jobs:
+        warm(jobs[0])
     if n == 1:
         out = []
         for job, name in zip(jobs, names, strict=True):
@@ -595,8 +606,8 @@ def _run_jobs(
         py_jobs = [(jobs[i][0], jobs[i][1], _spec_class(jobs[i][1]), rate_hz, platform, start)
                    for i in python]  # fmt: skip
         names = [f"{jobs[i][1].label} on walk {jobs[i][0].name}" for i in python]
-        for i, r in zip(python, _in_processes(_python_job, py_jobs, names, workers),
-                        strict=True):  # fmt: skip
+        for i, r in zip(python, _in_processes(_python_job, py_jobs, names, workers,
+                                              _warm_python_job), strict=True):  # fmt: skip
             out[i] = r
     assert all(r is not None for r in out)
     return out  # type: ignore[return-value]

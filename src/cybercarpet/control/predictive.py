@@ -52,7 +52,7 @@ class MpcLaw(FeedbackSpec):
     intervals: int = 15
     observer_rad_s: float = 24.0
     gate_m: float = 0.15
-    accel_tau_s: float = 0.5
+    accel_tau_s: float = 0.15
     terminal_weight: float = 1.0
     radius_penalty: float = 100.0
     iterations: int = 1
