@@ -743,8 +743,8 @@ def warm_start_runs(
             if not (res.singular[i] or res.diverged[i])]  # fmt: skip
     names = ([n for n in PYTHON_WARM_START_LAWS if n in registry.FEEDBACK_LAWS]
              if python_laws is None else list(python_laws))  # fmt: skip
-    for law in names:
-        ctl = controller_from_names(law, rate_hz=rate_hz)
+    for law in names:  # built for the profile's bounds, as the bench builds them
+        ctl = controller_from_names(law, rate_hz=rate_hz, platform=profile)
         try:
             r = simulate(walker, ctl, duration, start, platform=profile)
         except ArithmeticError:  # a run cut short is no start
