@@ -11,7 +11,7 @@ turntable slow (its Coriolis term ``2 omega |V_w|`` dominates what a walking per
 lets the belt follow the walker's speed.  The equations, their numbers (P1)-(P9), the Lyapunov
 function and where the bounds act are in docs/perceptual.md; this module cites them.
 
-Plain Python (about 15 us a step): the simulator steps it through the
+Plain Python (a few tens of microseconds a step): the simulator steps it through the
 :class:`~cybercarpet.control.interface.StepController` interface.  Numba-free.
 """
 
