@@ -9,9 +9,10 @@ Usage (from the repository root)::
 
 Each walk runs ``simulate`` with the MPC on the ``prototype`` profile at the bench's 250 Hz,
 the solver updating at 50 Hz; every solve's wall time is recorded (``MpcController.stats``).
-The baseline, measured in the same run on the same problems: at every tenth update the same
-NLP, from the same parameters, solved to convergence by IPOPT (the "plain MPC" the issue
-measured at 18-34 ms median): the ratio of the two medians and p99s is what the real-time
+The baseline, measured in the same run on the same problems (after the simulation, so that
+IPOPT's allocations put no garbage-collector pause into the real-time iteration's timing):
+every tenth update's NLP, from the same start and parameters, solved to convergence by IPOPT
+(the "plain MPC" the issue measured at 18-34 ms median): the ratio of the two medians and p99s is what the real-time
 iteration buys, whatever the machine's speed.  Also printed: each run's cost (the
 benchmark's), deadline misses (a solve longer than 20 ms), failures and fallback cycles.
 
@@ -54,23 +55,24 @@ def run_one(walk_spec: str, seconds: float, horizon_s: float, intervals: int) ->
     pr = ctl.problem
     ipopt = ca.nlpsol("plain", "ipopt", pr.nlp, {"print_time": 0, "ipopt.print_level": 0,
                                                   "ipopt.sb": "yes"})  # fmt: skip
-    baseline: list[float] = []
+    problems: list[tuple[np.ndarray, np.ndarray]] = []
     real_solve = pr.solve
-    count = [0]
 
     def solve(z0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, str]:
-        out = real_solve(z0, p)
-        count[0] += 1
-        if count[0] % 10 == 0:  # the baseline on the same problem, outside the RTI's timing
-            t0 = time.perf_counter()
-            ipopt(x0=z0, p=p, lbx=pr.lbx, ubx=pr.ubx, lbg=pr.lbg, ubg=pr.ubg)
-            baseline.append(time.perf_counter() - t0)
-        return out
+        problems.append((z0.copy(), p.copy()))  # every update's problem, for the baseline
+        return real_solve(z0, p)
 
     pr.solve = solve  # type: ignore[method-assign]
     t0 = time.perf_counter()
     res = simulate(_walk(walk_spec, seconds), ctl, start=START, platform="prototype")
     wall = time.perf_counter() - t0
+    # the baseline after the run (IPOPT's allocations during it would put garbage-collector
+    # pauses into the real-time iteration's timing): every tenth update's problem
+    baseline: list[float] = []
+    for z0, p in problems[9::10]:
+        t1 = time.perf_counter()
+        ipopt(x0=z0, p=p, lbx=pr.lbx, ubx=pr.ubx, lbg=pr.lbg, ubg=pr.ubg)
+        baseline.append(time.perf_counter() - t1)
     times = ctl.stats.solve_times_s
     s = ctl.stats.summary()
     return {
