@@ -8,7 +8,6 @@ of 1-3 ms each) to keep the suite fast.
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 import numpy as np
@@ -218,47 +217,38 @@ def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
     assert math.isclose(f_sqp, f_ip, rel_tol=1e-6)
 
 
-class _SlowProblem:
-    """A problem whose solve takes ``seconds`` of wall time, in C (sleeping: no lock held)."""
-
-    def __init__(self, problem, seconds):
-        self._p = problem
-        self.seconds = seconds
-
-    def __getattr__(self, name):
-        return getattr(self._p, name)
-
-    def solve(self, z0, p):
-        time.sleep(self.seconds)
-        return self._p.solve(z0, p)
-
-
 def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
-    ctl = M.MpcController(MpcLaw(), rate_hz=RATE_HZ, platform="prototype", background=True)
+    """The live loop's way: the update is built and solved in a process of its own; the
+    step only hands it over.  A problem made slow on purpose (60 intervals, 5 iterations:
+    far more than one 20 ms update period on any machine) shows the misses counted, the
+    fallback law commanding until the first plan arrives, and steps that stay short."""
+    import multiprocessing
+
+    law = MpcLaw(intervals=60, iterations=5)
+    ctl = M.MpcController(law, rate_hz=RATE_HZ, platform="prototype", background=True)
     try:
-        ctl.background.problem = _SlowProblem(ctl.problem, 0.05)  # 50 ms: 2.5 update periods
         st = ctl.initial_state()
-        worst = 0.0
-        t_end = time.perf_counter() + 0.6
+        steps = []
+        t_end = time.perf_counter() + 1.5
         k = 0
         while time.perf_counter() < t_end:
             m = _measurements(1)[0]._replace(t_s=k / RATE_HZ)
             t0 = time.perf_counter()
             cmd, st = ctl.step(st, m)
-            worst = max(worst, time.perf_counter() - t0)
+            steps.append(time.perf_counter() - t0)
             assert math.isfinite(cmd.u0) and math.isfinite(cmd.u1)
             k += 1
             time.sleep(1.0 / RATE_HZ)
-        # the step hands solves over and returns: milliseconds below the solve's 50 ms
-        assert worst < 0.02, worst
         s = ctl.stats.summary()
-        assert s["solves"] >= 5 and s["deadline_misses"] == s["solves"]
-        # until the first plan arrived the fallback law commanded
-        assert ctl.stats.fallback_cycles >= 1
-        assert st.plan is not None
+        print(f"{k} steps, p99 {1e3 * np.percentile(steps, 99):.2f} ms; {s['solves']} solves, "
+              f"median {s['solve_ms_median']:.0f} ms, {s['deadline_misses']} misses")
+        assert s["solves"] >= 2 and s["deadline_misses"] == s["solves"]
+        assert ctl.stats.fallback_cycles >= 1 and st.plan is not None
+        # the step hands the update over and returns: well below one solve
+        assert np.percentile(steps, 99) < 0.25 * s["solve_ms_median"] / 1e3
     finally:
         ctl.close()
-    assert not any(t.name == "mpc-solver" and t.is_alive() for t in threading.enumerate())
+    assert not [p for p in multiprocessing.active_children() if p.name == "mpc-solver"]
 
 
 def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum():

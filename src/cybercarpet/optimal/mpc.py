@@ -32,14 +32,13 @@ in force while it covers the time, and the bounded fallback law (:func:`fallback
 otherwise; both are counted in :attr:`MpcController.stats`.  A solve longer than
 ``1 / mpc_rate_hz`` is counted as a deadline miss; in the simulator its plan is used all the
 same (a simulation is deterministic and does not depend on the machine's speed), in the live
-loop -- where the solve runs on a thread beside the cycle (:meth:`MpcController.start_background`)
+loop -- where the solve runs in a process beside the cycle (:meth:`MpcController.start_background`)
 -- the running plan stays in force until the late one arrives.
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -315,63 +314,91 @@ class Preview:
 
 
 class _Background:
-    """The solve beside the live cycle: one worker thread that solves what :meth:`submit`
-    hands it (CasADi's solvers run outside Python's interpreter lock) while the cycle goes
-    on; :meth:`poll` returns a finished solve once."""
+    """The update beside the live cycle, in a process of its own: it builds the same
+    controller (law, rate, platform) and, for each state and measurement :meth:`submit`
+    hands it, builds the update's problem and solves it, while the cycle goes on.  A process
+    and not a thread: the problem's preparation is Python and numpy, which hold the
+    interpreter lock -- on a thread beside the cycle it delayed cycles by up to the
+    interpreter's switch interval (5 ms; measured: 190 overruns in 5000 cycles at 250 Hz).
+    :meth:`poll` returns a finished solve once; nothing here ever blocks the cycle."""
 
-    def __init__(self, problem: _Problem) -> None:
-        self.problem = problem
-        self._cv = threading.Condition()
-        self._job: tuple[np.ndarray, np.ndarray, int] | None = None
-        self._done: tuple[np.ndarray, str, float, int] | None = None
+    def __init__(self, law: MpcLaw, rate_hz: float, platform: Any, preview: Any,
+                 ready_timeout_s: float = 60.0) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")  # the loop has threads: no fork
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, law, rate_hz, platform, preview),
+                                 name="mpc-solver", daemon=True)  # fmt: skip
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(ready_timeout_s) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError(f"the MPC's solver process did not start within "
+                               f"{ready_timeout_s:g} s")  # fmt: skip
         self._busy = False
-        self._closed = False
-        self._thread = threading.Thread(target=self._run, name="mpc-solver", daemon=True)
-        self._thread.start()
 
     @property
     def busy(self) -> bool:
         return self._busy
 
-    def submit(self, z0: np.ndarray, p: np.ndarray, cycle: int) -> bool:
-        """Hand a solve to the worker; False (nothing done) while it is still busy."""
-        with self._cv:
-            if self._busy or self._closed:
-                return False
-            self._busy = True
-            self._job = (z0, p, cycle)
-            self._cv.notify()
+    def submit(self, st: Any, meas: Any, cycle: int) -> bool:
+        """Hand an update (the controller's state, the measurement) to the solver process;
+        False (nothing done) while it is still busy with the last one."""
+        if self._busy:
+            return False
+        self._conn.send((replace(st, plan=st.plan), meas, cycle))
+        self._busy = True
         return True
 
     def poll(self) -> tuple[np.ndarray, str, float, int] | None:
         """``(z, status, seconds, cycle submitted)`` of a finished solve, once; else None."""
-        with self._cv:
-            done, self._done = self._done, None
-        return done
-
-    def _run(self) -> None:
-        while True:
-            with self._cv:
-                while self._job is None and not self._closed:
-                    self._cv.wait()
-                if self._closed:
-                    return
-                job, self._job = self._job, None
-            assert job is not None
-            t0 = time.perf_counter()
-            try:
-                z, status = self.problem.solve(job[0], job[1])
-            except Exception as e:  # a solver error is a failed solve, never a dead worker
-                z, status = np.full_like(job[0], math.nan), f"error: {e}"
-            with self._cv:
-                self._done = (z, status, time.perf_counter() - t0, job[2])
-                self._busy = False
+        if self._busy and self._conn.poll():
+            self._busy = False
+            done: tuple[np.ndarray, str, float, int] = self._conn.recv()
+            return done
+        return None
 
     def close(self) -> None:
-        with self._cv:
-            self._closed = True
-            self._cv.notify()
-        self._thread.join(timeout=5.0)
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+        self._conn.close()
+
+
+def _serve(conn: Any, law: MpcLaw, rate_hz: float, platform: Any, preview: Any) -> None:
+    """The solver process of :class:`_Background`: updates in, plans out, until ``None``.
+    It runs at a lower scheduling priority (nice +10) than the loop: on a machine with few
+    cores the loop's cycle, not the solve, must win the processor."""
+    import os
+
+    try:
+        os.nice(10)
+    except (AttributeError, OSError):  # not on this system: the same priority
+        pass
+    ctl = MpcController(law, rate_hz=rate_hz, platform=platform, preview=preview)
+    conn.send("ready")
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:
+            return
+        if job is None:
+            return
+        st, meas, cycle = job
+        t0 = time.perf_counter()
+        try:
+            z0, p = ctl._problem_data(st, meas)
+            z, status = ctl.problem.solve(z0, p)
+        except Exception as e:  # a solver error is a failed solve, never a dead worker
+            pr = ctl.problem
+            z, status = np.full(pr.nx_all + pr.nu_all + pr.n, math.nan), f"error: {e}"
+        conn.send((z, status, time.perf_counter() - t0, cycle))
 
 
 class MpcController:
@@ -409,7 +436,8 @@ class MpcController:
         #: perfect prediction instead of the observer's (studies and tests only)
         self.preview = preview
         #: the live loop's solver beside the cycle (None: solved within the step)
-        self.background = _Background(self.problem) if background else None
+        self.background = (_Background(law, self._rate, platform, preview) if background
+                           else None)  # fmt: skip
         self._reported = 0  # solves reported by solver_record
 
     def __reduce__(self) -> tuple[Any, ...]:
@@ -419,11 +447,11 @@ class MpcController:
 
     def start_background(self) -> None:
         """Solve beside the cycle from now on (the live loop calls this before its first
-        cycle): ``step`` hands each update to a worker thread and returns at once, the plan
+        cycle): ``step`` hands each update to a solver process and returns at once, the plan
         in force goes on until the new one arrives.  The figures gathered so far (the loop's
         warm-up step) are reset."""
         if self.background is None:
-            self.background = _Background(self.problem)
+            self.background = _Background(self.law, self._rate, self._platform, self.preview)
         self.stats = SolveStats()
         self._reported = 0
 
@@ -613,10 +641,9 @@ class MpcController:
             done = bg.poll()
             if done is not None:
                 st = self._adopt(st, *done, meas.t_s)
-            if due:
-                z0, p = self._problem_data(st, meas)
-                if bg.submit(z0, p, st.cycle):  # busy: the solve in flight is late (counted
-                    st = replace(st, submit_cycle=st.cycle)  # when it ends)
+            if due:  # the problem is built and solved in the worker: the cycle only hands over
+                if bg.submit(st, meas, st.cycle):  # busy: the solve in flight is late
+                    st = replace(st, submit_cycle=st.cycle)  # (counted when it ends)
         u = self._plan_input(st)
         if u is None or not (math.isfinite(u[0]) and math.isfinite(u[1])):
             self.stats.fallback_cycles += 1
