@@ -12,9 +12,9 @@ the solver updating at 50 Hz; every solve's wall time is recorded (``MpcControll
 The baseline, measured in the same run on the same problems (after the simulation, so that
 IPOPT's allocations put no garbage-collector pause into the real-time iteration's timing):
 every tenth update's NLP, from the same start and parameters, solved to convergence by IPOPT
-(the "plain MPC" the issue measured at 18-34 ms median): the ratio of the two medians and p99s is what the real-time
-iteration buys, whatever the machine's speed.  Also printed: each run's cost (the
-benchmark's), deadline misses (a solve longer than 20 ms), failures and fallback cycles.
+(the "plain MPC" the issue measured at 18-34 ms median): the ratio of the two medians and
+p99s is what the real-time iteration buys, whatever the machine's speed.  Also printed: each
+run's cost (the benchmark's), deadline misses (a solve longer than 20 ms), failures and fallback cycles.
 
 Shared machines are noisy: compare the ratios, and the load average printed with them.
 """
