@@ -14,7 +14,8 @@ IPOPT's allocations put no garbage-collector pause into the real-time iteration'
 every tenth update's NLP, from the same start and parameters, solved to convergence by IPOPT
 (the "plain MPC" the issue measured at 18-34 ms median): the ratio of the two medians and
 p99s is what the real-time iteration buys, whatever the machine's speed.  Also printed: each
-run's cost (the benchmark's), deadline misses (a solve longer than 20 ms), failures and fallback cycles.
+run's cost (the benchmark's), deadline misses (a solve longer than 20 ms), failures and
+fallback cycles.
 
 Shared machines are noisy: compare the ratios, and the load average printed with them.
 """
