@@ -543,7 +543,10 @@ def _in_processes(fn: Callable[[Any], Any], jobs: Sequence[Any], names: Sequence
     (numba's kernels, compiled in each worker otherwise: 40 s each from an empty cache)."""
     n = _workers(workers, len(jobs))
     if n > 1 and warm is not None and jobs:
-        warm(jobs[0])
+        try:  # a job that fails fails here already, named as in a worker
+            warm(jobs[0])
+        except Exception as e:
+            raise BenchRunError(f"{names[0]}: {type(e).__name__}: {e}") from e
     if n == 1:
         out = []
         for job, name in zip(jobs, names, strict=True):
