@@ -280,7 +280,6 @@ def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum(
     assert all(r >= 1.0 - 1e-3 for r in ratio.values())  # the optimum is a lower bound
     assert ratio["perfect, 3 s"] < ratio["perfect, 1 s"]
     assert ratio["perfect, 3 s"] < 1.05
-    # with its own (causal) prediction it is above both: the gap is the information
 
 
 def test_the_batch_runs_it_across_processes_as_simulate_does():
