@@ -1304,6 +1304,15 @@ def simulate_batch(
              for j, nm in enumerate(names)}
             for i in range(n)
         )  # fmt: skip
+    return _batch_result(metrics, S, steps, records, profile)
+
+
+def _batch_result(metrics: np.ndarray, final_state: np.ndarray, steps: np.ndarray,
+                  records: tuple[dict[str, np.ndarray], ...] | None,
+                  profile: PlatformProfile) -> BatchResult:
+    """The :class:`BatchResult` of runs whose raw metrics (layout ``MT_*``, one row per run)
+    and final states are ``metrics`` and ``final_state``: the compiled batch's and the
+    process batch's alike."""
     samples = np.maximum(metrics[:, MT_SAMPLES], 1.0)
     return BatchResult(
         max_radius=metrics[:, MT_MAX_R],
@@ -1314,7 +1323,7 @@ def simulate_batch(
         peak_apparent_accel=metrics[:, MT_PEAK_APP],
         singular=metrics[:, MT_STATUS] == STATUS_SINGULAR,
         diverged=metrics[:, MT_STATUS] == STATUS_DIVERGED,
-        final_state=S,
+        final_state=final_state,
         n_steps=int(steps.max()),
         steps=steps,
         limited_fraction=metrics[:, MT_LIMITED] / samples,
@@ -1369,25 +1378,8 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
             out = list(pool.map(_one_run, jobs))
     metrics = np.stack([m for m, _, _ in out])
     final = np.stack([f for _, f, _ in out])
-    samples = np.maximum(metrics[:, MT_SAMPLES], 1.0)
-    return BatchResult(
-        max_radius=metrics[:, MT_MAX_R],
-        peak_v=metrics[:, MT_PEAK_V],
-        peak_omega=metrics[:, MT_PEAK_W],
-        peak_a=metrics[:, MT_PEAK_A],
-        peak_eta=metrics[:, MT_PEAK_ETA],
-        peak_apparent_accel=metrics[:, MT_PEAK_APP],
-        singular=metrics[:, MT_STATUS] == STATUS_SINGULAR,
-        diverged=metrics[:, MT_STATUS] == STATUS_DIVERGED,
-        final_state=final,
-        n_steps=int(steps.max()),
-        steps=steps,
-        limited_fraction=metrics[:, MT_LIMITED] / samples,
-        tracker_accepted=metrics[:, MT_ACCEPTED],
-        tracker_rejected=metrics[:, MT_REJECTED],
-        records=tuple(r for _, _, r in out) if sel is not None else None,
-        platform=profile.name,
-    )
+    records = tuple(r for _, _, r in out) if sel is not None else None
+    return _batch_result(metrics, final, steps, records, profile)
 
 
 @loop_kernel

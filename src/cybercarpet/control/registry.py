@@ -128,7 +128,5 @@ def catalogue() -> list[tuple[str, str]]:
 
 
 # the laws register themselves on import (at the end: their modules import register); the
-# papers' laws (specs) come first -- the others import specs -- then perceptual and the MPC
-from cybercarpet.control import perceptual as _perceptual  # noqa: E402,F401
-from cybercarpet.control import predictive as _predictive  # noqa: E402,F401
+# papers' laws (specs) first, then, at the end of specs, the laws built on its base classes
 from cybercarpet.control import specs as _papers_laws  # noqa: E402,F401

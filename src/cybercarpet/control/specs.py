@@ -321,3 +321,9 @@ class BacksteppingLaw(AccelerationSpec):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "K", _gain_pair("BacksteppingLaw", self.K))
+
+
+# the standalone laws derive from FeedbackSpec: imported here, once it exists, so that they
+# register whichever of specs and the registry is imported first
+from cybercarpet.control import perceptual as _perceptual  # noqa: E402,F401,I001
+from cybercarpet.control import predictive as _predictive  # noqa: E402,F401

@@ -234,7 +234,3 @@ def walker_stage_velocities(walker: Walker, dt_s: float, n: int, psi0_rad: float
             a, i = end, i + 1
     return out
 
-
-def segment_starts(walker: Walker) -> np.ndarray:
-    """The start times of the walker's segments [s] (where the simulator splits a step)."""
-    return np.asarray(walker.table[:, T0])

@@ -338,16 +338,12 @@ class _Background:
                                f"{ready_timeout_s:g} s")  # fmt: skip
         self._busy = False
 
-    @property
-    def busy(self) -> bool:
-        return self._busy
-
     def submit(self, st: Any, meas: Any, cycle: int) -> bool:
         """Hand an update (the controller's state, the measurement) to the solver process;
         False (nothing done) while it is still busy with the last one."""
         if self._busy:
             return False
-        self._conn.send((replace(st, plan=st.plan), meas, cycle))
+        self._conn.send((st, meas, cycle))
         self._busy = True
         return True
 
