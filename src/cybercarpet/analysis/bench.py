@@ -447,36 +447,48 @@ def _figures(
     return status, figures
 
 
+def batch_figures(
+    walkers: Sequence[Any],
+    controllers: Sequence[Any],
+    platform: Any,
+    start: Start,
+    seeds: Sequence[int],
+) -> list[tuple[str, dict[str, float]]]:
+    """Run ``controllers[i]`` (compiled) on ``walkers[i]`` with the tracker seed ``seeds[i]``
+    in one batch call; per run its status and figures (:func:`_figures`).  The one place a
+    batch run becomes figures: the benchmark's and a study's (:mod:`cybercarpet.studies`)."""
+    from cybercarpet.simulation import simulate_batch
+
+    res = simulate_batch(list(walkers), list(controllers), start, platform=platform,
+                         seeds=list(seeds), record=True)  # fmt: skip
+    assert res.records is not None  # record=True
+    return [_figures(res.records[i], bool(res.singular[i]), bool(res.diverged[i]),
+                     float(res.max_radius[i]), {k: float(getattr(res, k)[i]) for k, _ in PEAKS})
+            for i in range(len(walkers))]  # fmt: skip
+
+
 def _batch(
     walks: Sequence[Walk],
     controllers: Sequence[Any],
     platform: Any,
     start: Start,
 ) -> list[tuple[str, dict[str, float]]]:
-    """Run ``controllers[i]`` on ``walks[i]`` in one batch call; per run its status and
-    figures."""
-    from cybercarpet.simulation import simulate_batch
-
-    res = simulate_batch(
-        [w.walker for w in walks], list(controllers), start, platform=platform,
-        seeds=[w.sensing_seed for w in walks], record=True,
-    )  # fmt: skip
-    assert res.records is not None  # record=True
-    return [_figures(res.records[i], bool(res.singular[i]), bool(res.diverged[i]),
-                     float(res.max_radius[i]), {k: float(getattr(res, k)[i]) for k, _ in PEAKS})
-            for i in range(len(walks))]  # fmt: skip
+    """Run ``controllers[i]`` on ``walks[i]`` (its sensing seed) in one batch call; per run
+    its status and figures."""
+    return batch_figures([w.walker for w in walks], controllers, platform, start,
+                         [w.sensing_seed for w in walks])  # fmt: skip
 
 
-def _simulate_one(walk: Walk, controller: Any, platform: Any, start: Start) -> Any:
-    """:func:`~cybercarpet.simulation.simulate` of ``controller`` on ``walk`` as the batch
-    runs it (the walk's sensing seed, the bench's boundary); a run cut short (singular,
+def simulate_run(walker: Any, controller: Any, platform: Any, start: Start, seed: int) -> Any:
+    """:func:`~cybercarpet.simulation.simulate` of ``controller`` on ``walker`` as the batch
+    runs it (tracker seed ``seed``, the bench's boundary); a run cut short (singular,
     diverged) returns its partial result instead of raising."""
     from cybercarpet.control.interface import SingularityError
     from cybercarpet.simulation import DivergenceError, simulate
 
     try:
-        return simulate(walk.walker, controller, platform=platform, seed=walk.sensing_seed,
-                        start=start, boundary_m=BOUNDARY_M)  # fmt: skip
+        return simulate(walker, controller, platform=platform, seed=seed, start=start,
+                        boundary_m=BOUNDARY_M)  # fmt: skip
     except (SingularityError, DivergenceError) as e:
         result = getattr(e, "result", None)
         if result is None:
@@ -484,7 +496,12 @@ def _simulate_one(walk: Walk, controller: Any, platform: Any, start: Start) -> A
         return result
 
 
-def _result_figures(result: Any) -> tuple[str, dict[str, float]]:
+def _simulate_one(walk: Walk, controller: Any, platform: Any, start: Start) -> Any:
+    """:func:`simulate_run` on ``walk`` with its sensing seed."""
+    return simulate_run(walk.walker, controller, platform, start, walk.sensing_seed)
+
+
+def result_figures(result: Any) -> tuple[str, dict[str, float]]:
     """:func:`_figures` of one :class:`~cybercarpet.simulation.SimulationResult` (its raw
     metrics are the batch's, in the same layout)."""
     from cybercarpet import simulation as S
@@ -517,7 +534,7 @@ def _python_job(job: tuple[Walk, Entry, Any, float, Any, Start]) -> tuple[str, d
     walk, entry, cls, rate_hz, platform, start = job
     if _registry.FEEDBACK_LAWS.get(entry.law) is not cls:  # a spawned worker: register it
         _registry.FEEDBACK_LAWS.setdefault(entry.law, cls)
-    return _result_figures(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
+    return result_figures(_simulate_one(walk, entry.controller(rate_hz, platform), platform,
                                          start))  # fmt: skip
 
 
