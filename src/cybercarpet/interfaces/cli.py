@@ -11,6 +11,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
 * ``optimize SCENARIO`` -- the offline optimum of one walk (:mod:`.optimize`), summarised
   and written as ``simulate`` does;
 * ``sweep SPEC.toml`` -- a parameter study into a resumable Parquet dataset (:mod:`.sweep`);
+* ``tune SPEC.toml`` -- one controller's gains tuned with Optuna over a study's runs
+  (:mod:`.tune`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
 * ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
@@ -77,6 +79,7 @@ from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
 from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
 from cybercarpet.interfaces.sweep import add_sweep
+from cybercarpet.interfaces.tune import add_tune
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -760,6 +763,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_bench,
     add_optimize,
     add_sweep,
+    add_tune,
     add_run,
     add_replay,
     add_config,

@@ -165,7 +165,7 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
     rows: list[dict[str, Any]] = []
     if chunk.standalone:
         for r in chunk.runs:
-            ctl = None
+            ctl: Any = None
             try:
                 ctl = r.controller.build(chunk.rate_hz, platform)
                 res = simulate_run(walkers[r.walk.name], ctl, platform, chunk.start,
@@ -184,7 +184,7 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
                 built[r.controller] = r.controller.build(chunk.rate_hz, platform)
         before = numba.get_num_threads()
         if threads is not None:
-            numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+            numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
         try:
             results = batch_figures([walkers[r.walk.name] for r in chunk.runs],
                                     [built[r.controller] for r in chunk.runs], platform,

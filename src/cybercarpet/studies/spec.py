@@ -245,10 +245,9 @@ class ControllerConfig:
         if not cls.composable:
             return controller_from_names(self.law, rate_hz=rate_hz, platform=platform,
                                          params=p)  # fmt: skip
-        extra = {n: p.pop(n) for n in _COMPOSABLE_EXTRA if n in p}
-        return controller_from_names(
-            self.law, rate_hz=rate_hz, deadzone=cls.default_deadzone_m, params=p, **extra
-        )
+        k_w, wf_max = p.pop("k_w", None), p.pop("wf_max_rad_s", None)
+        return controller_from_names(self.law, rate_hz=rate_hz, deadzone=cls.default_deadzone_m,
+                                     params=p, k_w=k_w, wf_max_rad_s=wf_max)  # fmt: skip
 
 
 def _parameters_of(law: str) -> tuple[str, ...]:
@@ -262,6 +261,29 @@ def _parameters_of(law: str) -> tuple[str, ...]:
                 if n not in ("name", "help", "equation", "kernel_id", "composable", "level",
                              "tunable"))  # fmt: skip
     return (*own, *_COMPOSABLE_EXTRA) if cls.composable else own
+
+
+def default_params(law: str) -> dict[str, float]:
+    """The default value of every numeric parameter a controller table of ``law`` may set
+    (:func:`_parameters_of`): the law's own, and the feedforward (13) and observer (14)-(15)
+    defaults for a paper law."""
+    from cybercarpet.control import registry
+    from cybercarpet.control.specs import Feedforward
+
+    out: dict[str, float] = {}
+    extra = {"k_w": Feedforward().k_w, "wf_max_rad_s": Feedforward().wf_max_rad_s}
+    if law in registry.ACCELERATION_LAWS:
+        base = registry.feedback_law(registry.acceleration_bases()[0])()
+        k1, k2 = registry.acceleration_law(law)().K
+        out.update({"k": float(base.k), "K1": float(k1), "K2": float(k2)})
+        out.update(extra)
+        return out
+    spec = registry.feedback_law(law)()
+    for n in _parameters_of(law):
+        v = extra[n] if n in extra else getattr(spec, n, None)
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            out[n] = float(v)
+    return out
 
 
 @dataclass(frozen=True)
@@ -296,6 +318,9 @@ class Study:
     seeds: int
     source: str = field(default="", compare=False, repr=False)
     file_digests: tuple[tuple[str, str], ...] = field(default=(), repr=False)
+    #: the ``[[controllers]]`` tables as read (the tuner's search spaces)
+    tables: tuple[dict[str, Any], ...] = field(default=(), compare=False, repr=False,
+                                               hash=False)
 
     @property
     def n_runs(self) -> int:
@@ -464,7 +489,8 @@ def _sample(where: _Where, spec: object, ranges: Mapping[str, tuple[float, float
     return points
 
 
-def _controllers(path: str, text: str, tables: object) -> list[ControllerConfig]:
+def _controllers(path: str, text: str, tables: object, tuning: bool = False
+                 ) -> list[ControllerConfig]:  # fmt: skip
     from cybercarpet.control import registry
 
     if tables is None:
@@ -492,10 +518,15 @@ def _controllers(path: str, text: str, tables: object) -> list[ControllerConfig]
                 grid[key] = values
             else:
                 ranges[key] = rng
-        if ranges and "sample" not in t:
+        if ranges and "sample" not in t and not tuning:
             raise where.error(next(iter(ranges)), "a range = [lo, hi] is sampled: add "
                                                   "sample = {method, n, seed} to the table")
-        samples = _sample(where, t["sample"], ranges) if "sample" in t else [{}]
+        if "sample" in t:
+            samples = _sample(where, t["sample"], ranges)
+        elif ranges:  # tuning searches the range: both ends must make a controller
+            samples = [{n: r[0] for n, r in ranges.items()}, {n: r[1] for n, r in ranges.items()}]
+        else:
+            samples = [{}]
         names = list(grid)
         for combo in itertools.product(*(grid[n] for n in names)):
             for s in samples:
@@ -600,10 +631,12 @@ def _sensing(path: str, text: str, table: dict[str, Any]
     return settings, seeds
 
 
-def parse_study(text: str, path: str = "<study>", base_dir: Path | None = None) -> Study:
+def parse_study(text: str, path: str = "<study>", base_dir: Path | None = None,
+                tuning: bool = False) -> Study:  # fmt: skip
     """The :class:`Study` of TOML ``text`` (read from ``path``; recorded-path globs are
-    relative to ``base_dir``, default the file's folder).  Raises :class:`StudyError` naming
-    the file, the line and the key of what is wrong."""
+    relative to ``base_dir``, default the file's folder).  ``tuning``: a ``range`` without a
+    ``sample`` is allowed (the tuner searches it; :mod:`cybercarpet.studies.tune`).  Raises
+    :class:`StudyError` naming the file, the line and the key of what is wrong."""
     from cybercarpet.plant.profiles import PlatformError, load_platform
 
     try:
@@ -642,7 +675,7 @@ def parse_study(text: str, path: str = "<study>", base_dir: Path | None = None) 
         raise where.error("name", f"must be a non-empty string, got {name!r}")
     base = base_dir if base_dir is not None else Path(path).parent
     walks, digests = _walks(path, text, data.get("walks", {}), base)
-    controllers = _controllers(path, text, data.get("controllers"))
+    controllers = _controllers(path, text, data.get("controllers"), tuning)
     pw = _Where(path, text, "platforms")
     profiles = _strings(pw, "profiles",
                         data.get("platforms", {}).get("profiles", list(DEFAULT_PROFILES)))
@@ -656,18 +689,19 @@ def parse_study(text: str, path: str = "<study>", base_dir: Path | None = None) 
         resolved.append(spec)
     sensing, seeds = _sensing(path, text, data.get("sensing", {}))
     study = Study(name, seed, rate, duration, chunk, tuple(walks), tuple(controllers),
-                  tuple(resolved), tuple(sensing), seeds, text, tuple(digests))  # fmt: skip
+                  tuple(resolved), tuple(sensing), seeds, text, tuple(digests),
+                  tuple(data.get("controllers", ())))  # fmt: skip
     if study.n_runs > MAX_RUNS:
         raise StudyError(f"{path}: the study expands to {study.n_runs:,} runs, more than "
                          f"{MAX_RUNS:,}: check the grids")  # fmt: skip
     return study
 
 
-def load_study(path: str | Path) -> Study:
+def load_study(path: str | Path, tuning: bool = False) -> Study:
     """:func:`parse_study` of the file ``path``; :class:`StudyError` names an unreadable one."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise StudyError(f"cannot read study file {str(path)!r}: {e}") from None
-    return parse_study(text, str(path), p.parent)
+    return parse_study(text, str(path), p.parent, tuning)
