@@ -154,7 +154,13 @@ def test_recorded_walk_files(tmp_path):
         parse_study(text, str(tmp_path / "s.toml"), tmp_path)
     (tmp_path / "walks" / "a.csv").write_text("t,x,y\n" + "\n".join(
         f"{ti:.3f},{0.9 * ti:.4f},0" for ti in t) + "\n")  # fmt: skip
-    assert parse_study(text, str(tmp_path / "s.toml"), tmp_path).spec_hash != before
+    s = parse_study(text, str(tmp_path / "s.toml"), tmp_path)
+    assert s.spec_hash != before
+    # the walk travels with the study: a worker elsewhere needs no copy of the file
+    (tmp_path / "walks" / "a.csv").unlink()
+    table = R.run_chunk(s, R.chunks_of(s)[0])
+    assert set(table.column("status").to_pylist()) == {"ok"}
+    assert table.column("walk").to_pylist()[0] == "a"
 
 
 # --- running it ------------------------------------------------------------------------------

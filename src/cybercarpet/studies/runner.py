@@ -21,6 +21,7 @@ same, row for row, whatever runs it.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -158,10 +159,7 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
 
     first = chunk.runs[0]
     platform = study.platform(first.profile, first.sensing)
-    walkers: dict[str, Any] = {}
-    for r in chunk.runs:
-        if r.walk.name not in walkers:
-            walkers[r.walk.name] = r.walk.walker(chunk.duration_s)
+    walkers = {r.walk.name: _walker(r.walk, chunk.duration_s) for r in chunk.runs}
     rows: list[dict[str, Any]] = []
     if chunk.standalone:
         for r in chunk.runs:
@@ -194,6 +192,13 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
         rows = [_row(chunk, r, st, None, figs)
                 for r, (st, figs) in zip(chunk.runs, results, strict=True)]  # fmt: skip
     return pa.Table.from_pylist(rows, schema=dataset_schema(study))
+
+
+@functools.lru_cache(maxsize=512)
+def _walker(walk: Any, duration_s: float | None) -> Any:
+    """``walk.walker(duration_s)``, kept for the process's later chunks (a human-gait walk
+    takes tens of milliseconds to build, as long as hundreds of short runs)."""
+    return walk.walker(duration_s)
 
 
 # --- the folder ------------------------------------------------------------------------------

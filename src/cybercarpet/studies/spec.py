@@ -184,19 +184,22 @@ def _strings(where: _Where, key: str, v: object) -> list[str]:
 class WalkSpec:
     """One walk of the study: a scenario (``scenario``, its instance ``seed`` for a human-gait
     one, None for a scripted one) or a recorded path ``file`` (resolved path), cut to
-    ``duration_s`` if given.  ``name`` labels it in the dataset."""
+    ``duration_s`` if given.  ``name`` labels it in the dataset.  A recorded walk carries its
+    walker, read where the study file was read (``recorded``), so that a worker on another
+    machine needs no copy of the file."""
 
     name: str
     scenario: str
     seed: int | None = None
     file: str | None = None
+    recorded: Any = field(default=None, compare=False, repr=False, hash=False)
 
     def walker(self, duration_s: float | None) -> Any:
         """The :class:`~cybercarpet.walker.Walker` of this walk."""
         from cybercarpet.scenarios import get_scenario, load_path_csv
 
         if self.file is not None:
-            w = load_path_csv(self.file)
+            w = self.recorded if self.recorded is not None else load_path_csv(self.file)
         else:
             w = get_scenario(self.scenario, seed=self.seed or 0)
         if duration_s is not None and duration_s < w.duration_s:
@@ -584,9 +587,9 @@ def _walks(path: str, text: str, table: dict[str, Any], base_dir: Path
                                        f"{base_dir.name or '.'}/)")  # fmt: skip
         for h in hits:
             p = Path(h)
-            ws = WalkSpec(p.stem, "file", None, str(p.resolve()))
             try:
-                ws.walker(None)
+                ws = WalkSpec(p.stem, "file", None, str(p.resolve()),
+                              WalkSpec(p.stem, "file", None, str(p.resolve())).walker(None))
             except (OSError, ValueError) as e:
                 raise where.error("files", f"{p.name}: {e}") from None
             digests.append((p.stem, hashlib.sha256(p.read_bytes()).hexdigest()[:16]))
