@@ -10,6 +10,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
   and a report;
 * ``optimize SCENARIO`` -- the offline optimum of one walk (:mod:`.optimize`), summarised
   and written as ``simulate`` does;
+* ``report DIR`` -- the summary, heat maps and Pareto front of a study's dataset
+  (:mod:`.report`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
 * ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
@@ -75,6 +77,7 @@ from cybercarpet.interfaces.common import (  # noqa: F401 - re-exported (optimiz
 from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
 from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
+from cybercarpet.interfaces.report import add_report
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -757,6 +760,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_convert_path,
     add_bench,
     add_optimize,
+    add_report,
     add_run,
     add_replay,
     add_config,
