@@ -671,7 +671,7 @@ def report_markdown(ds: Dataset, rows: Sequence[ConfigRow], found: Sequence[Grid
         f"# Study report: {_md(ds.name)}",
         "",
         f"{done} in {ds.chunks} chunks, {len(rows)} configs"
-        + (f", {walks} walks" if walks is not None else "")
+        + (f", {walks} walk{'s' * (walks != 1)}" if walks is not None else "")
         + (f"; spec hash `{spec_hash}`" if spec_hash else "") + ".",
         "",
         f"Statuses: {counts}.",
