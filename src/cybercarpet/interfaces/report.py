@@ -21,7 +21,10 @@ from cybercarpet.interfaces.common import (
     _one_line,
 )
 
-__all__ = ["add_report", "cmd_report"]
+__all__ = ["PRINTED_ROWS", "add_report", "cmd_report"]
+
+#: The summary's rows printed on stdout (all of them are in summary.md).
+PRINTED_ROWS = 20
 
 _DESCRIPTION = """\
 Write the report of a study: DIR is the folder 'cybercarpet sweep SPEC --out DIR' wrote
@@ -60,6 +63,7 @@ def _epilog() -> str:
         "  failures.csv     every run not ok: run, walk, config, status, error\n"
         "  heatmap-LAW.png  one per two-parameter grid (heatmap-LAW-N.png if a law has\n"
         "                   grids on several profiles or sensing settings)\n\n"
+        f"Prints the summary's first {PRINTED_ROWS} rows and the files written.\n\n"
         "Exit status: 0 done; 2 bad input (DIR missing or not a study folder, no dataset in\n"
         "it, a chunk that is not Parquet, a needed column missing, an empty dataset, an\n"
         "OUTDIR that cannot be written); 1 an output could not be written."
@@ -101,6 +105,9 @@ def cmd_report(args: argparse.Namespace, ui: UI) -> int:
             written = R.write_report(ds, out)
     except OSError as e:
         raise RunError(f"--out: cannot write to '{out}': {e.strerror or e}") from None
-    ui.print(R.summary_markdown(R.summarize(ds)))
+    rows = R.summarize(ds)
+    ui.print(R.summary_markdown(rows[:PRINTED_ROWS]))
+    if len(rows) > PRINTED_ROWS:
+        ui.print(f"({len(rows) - PRINTED_ROWS} more configs in summary.md)")
     ui.print(f"\nwrote {len(written)} files to {out}/: " + ", ".join(p.name for p in written))
     return EXIT_OK

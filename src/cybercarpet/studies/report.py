@@ -636,12 +636,17 @@ def _failed(ds: Dataset) -> list[int]:
     return [i for i, s in enumerate(ds.columns["status"]) if s != "ok"]
 
 
+def _run_number(run: np.ndarray | None, i: int) -> int:
+    """Run ``i``'s number in the study (its ``run`` column; its row if there is none)."""
+    return i if run is None or run[i] is None else int(run[i])
+
+
 def failures_csv(ds: Dataset) -> str:
     """Every run whose status is not ``ok``: run, walk, config, status, error."""
     from cybercarpet.analysis.bench import _csv_text
 
     run = ds.columns.get("run")
-    rows = [[int(run[i]) if run is not None else i, _first(ds.text("walk"), [i]),
+    rows = [[_run_number(run, i), _first(ds.text("walk"), [i]),
              ds.columns["config"][i], ds.columns["status"][i], _first(ds.text("error"), [i])]
             for i in _failed(ds)]  # fmt: skip
     return _csv_text(["run", "walk", "config", "status", "error"], rows)
@@ -736,7 +741,7 @@ def report_markdown(ds: Dataset, rows: Sequence[ConfigRow], found: Sequence[Grid
                   "| run | walk | config | status | error |", "|---|---|---|---|---|"]  # fmt: skip
         run = ds.columns.get("run")
         for i in failed[:FAILED_LISTED]:
-            lines.append(f"| {int(run[i]) if run is not None else i} | "
+            lines.append(f"| {_run_number(run, i)} | "
                          f"{_md(_first(ds.text('walk'), [i]))} | {_md(ds.columns['config'][i])}"
                          f" | {status[i]} | {_md(_first(ds.text('error'), [i])) or '-'} |")
         lines.append("")
