@@ -414,7 +414,7 @@ def pareto_csv(rows: Sequence[ConfigRow]) -> str:
 
 def _point_labels(rows: Sequence[ConfigRow], p: _Pareto) -> list[tuple[int, str, str]]:
     """One label per cluster of points that would overlap (within 3 % of the axes' spans):
-    ``#rank`` of each, and the config of a point on the front; (index, text, colour)."""
+    the ``#rank`` of each; (index, text, colour: red if one is on the front)."""
     ok = [i for i in range(len(rows)) if math.isfinite(p.x[i]) and math.isfinite(p.y[i])]
     if not ok:
         return []
@@ -430,16 +430,14 @@ def _point_labels(rows: Sequence[ConfigRow], p: _Pareto) -> list[tuple[int, str,
             clusters.append([i])
     out = []
     for idx in clusters:
-        parts = [f"#{rows[i].rank} {rows[i].config}" if p.front[i] else f"#{rows[i].rank}"
-                 for i in idx]  # fmt: skip
         on = any(p.front[i] for i in idx)
-        out.append((idx[0], ", ".join(parts), "C3" if on else "0.3"))
+        out.append((idx[0], ", ".join(f"#{rows[i].rank}" for i in idx), "C3" if on else "0.3"))
     return out
 
 
 def pareto_figure(rows: Sequence[ConfigRow], title: str) -> Any:
     """Mean p95 apparent acceleration against worst max radius, one point per config
-    labelled with its rank; the front joined by a staircase and labelled with its configs;
+    labelled with its rank; the front joined by a staircase, its configs named in the legend;
     configs with a run not ok crossed in grey (no candidates)."""
     from matplotlib.figure import Figure
 
@@ -460,6 +458,8 @@ def pareto_figure(rows: Sequence[ConfigRow], title: str) -> Any:
     ax.step(p.x[f], p.y[f], where="post", color="C3", lw=1.2, alpha=0.7)
     ax.scatter(p.x[f], p.y[f], s=36, color="C3", zorder=3,
                label=f"Pareto front ({len(f)}): no config better in both")  # fmt: skip
+    for i in f:  # the front's configs by name, in the legend (on the axes they would cross)
+        ax.plot([], [], " ", label=f"#{rows[i].rank} {rows[i].config}")
     for i, text, colour in _point_labels(rows, p):
         ax.annotate(text, (p.x[i], p.y[i]), xytext=(4, 3), textcoords="offset points",
                     fontsize=7, color=colour)  # fmt: skip
