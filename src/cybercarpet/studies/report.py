@@ -458,7 +458,7 @@ def pareto_figure(rows: Sequence[ConfigRow], title: str) -> Any:
     ax.step(p.x[f], p.y[f], where="post", color="C3", lw=1.2, alpha=0.7)
     ax.scatter(p.x[f], p.y[f], s=36, color="C3", zorder=3,
                label=f"Pareto front ({len(f)}): no config better in both")  # fmt: skip
-    for i in map(int, f):  # the front's configs by name, in the legend (on the axes they would cross)
+    for i in map(int, f):  # the front by name in the legend: on the axes it would cross them
         ax.plot([], [], " ", label=f"#{rows[i].rank} {rows[i].config}")
     for i, text, colour in _point_labels(rows, p):
         ax.annotate(text, (p.x[i], p.y[i]), xytext=(4, 3), textcoords="offset points",
