@@ -13,6 +13,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
 * ``sweep SPEC.toml`` -- a parameter study into a resumable Parquet dataset (:mod:`.sweep`);
 * ``tune SPEC.toml`` -- one controller's gains tuned with Optuna over a study's runs
   (:mod:`.tune`);
+* ``report DIR`` -- the summary, heat maps and Pareto front of a study's dataset
+  (:mod:`.report`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
 * ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
@@ -80,6 +82,7 @@ from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
 from cybercarpet.interfaces.sweep import add_sweep
 from cybercarpet.interfaces.tune import add_tune
+from cybercarpet.interfaces.report import add_report
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -764,6 +767,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_optimize,
     add_sweep,
     add_tune,
+    add_report,
     add_run,
     add_replay,
     add_config,
