@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -25,19 +26,22 @@ from cybercarpet.scenarios import get_scenario
 from .test_loop import FakeClock
 
 
-def live_run(path: Path, seconds: float = 6.0, law: str | None = None, level: str = "velocity"):
-    """A fake-clock run of the default configuration, logged to ``path``."""
+def live_run(path: Path, seconds: float = 6.0, law: str | None = None, level: str = "velocity",
+             platform=None, log_platform: bool = True):
+    """A fake-clock run of the default configuration, logged to ``path``; ``platform``: the
+    profile a standalone law is built for (and logged with)."""
     import dataclasses
 
     cfg = load_config(None)
     cc = cfg.controller
     if law is not None:
         cc = dataclasses.replace(cc, law=law, level=level)
-    controller = build_controller(cc, cfg.loop.rate_hz)
+    controller = build_controller(cc, cfg.loop.rate_hz, platform)
     clock = FakeClock()
     world = SimWorld(get_scenario("square"), DEFAULT_SIM_START)
     log = LogWriter(path, t0_s=clock.now(), metadata=log_metadata(
-        cc, controller, cfg.platform.radius_m, "square", "<test>"))
+        cc, controller, cfg.platform.radius_m, "square", "<test>",
+        platform if log_platform else None))
     loop = LiveLoop(controller, SafetySupervisor(cfg.safety_config()), SimulatedTracker(world),
                     SimulatedPlatform(world), log=log, clock=clock, walker="square")
     return loop.run(seconds)
@@ -53,6 +57,29 @@ def test_replay_reproduces_the_live_channels_exactly(tmp_path: Path, law, level)
     assert rep.metrics() == live.metrics()
     for name, values in live.data.items():
         np.testing.assert_array_equal(rep.data[name], values, err_msg=name)
+
+
+def test_a_standalone_law_replays_for_the_bounds_it_ran_with(tmp_path: Path) -> None:
+    """The perceptual law designs its commands for the platform's bounds: its replay must
+    rebuild it for the same bounds (logged), or its set-points differ from the logged ones."""
+    from cybercarpet.live.loop import controller_platform
+
+    cfg = load_config(None)
+    tight = dataclasses.replace(cfg.limits, a_max_m_s2=0.5, eta_max_rad_s2=0.8)
+    platform = controller_platform(None, tight)
+    path = tmp_path / "run.mcap"
+    live = live_run(path, seconds=3.0, law="perceptual", level="acceleration",
+                    platform=platform)  # fmt: skip
+    rep = replay_log(path)
+    assert rep.commands_checked > 100 and rep.command_mismatches == 0, rep.warnings
+    for name, values in live.data.items():
+        np.testing.assert_array_equal(rep.data[name], values, err_msg=name)
+    # a log without the bounds (as before they were logged) does not replay: they shape the
+    # commands
+    other = tmp_path / "unlogged.mcap"
+    live_run(other, seconds=3.0, law="perceptual", level="acceleration", platform=platform,
+             log_platform=False)  # fmt: skip
+    assert replay_log(other).command_mismatches > 0
 
 
 def test_truncated_log_replays_up_to_its_end(tmp_path: Path) -> None:

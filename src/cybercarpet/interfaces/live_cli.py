@@ -334,8 +334,8 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         # a standalone law is built for the bounds it must respect: the simulated platform's
         # profile within the supervisor's limits, or those limits for real drives
         profile = cfg.sim.profile if cfg.drives.backend == "sim" else None
-        controller = build_controller(cfg.controller, rate,
-                                      controller_platform(profile, cfg.limits))  # fmt: skip
+        law_platform = controller_platform(profile, cfg.limits)
+        controller = build_controller(cfg.controller, rate, law_platform)
     except ValueError as e:
         raise UsageError(f"{cfg.source}: {_one_line(e)}") from None
     try:
@@ -396,8 +396,11 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
             except (ValueError, OSError) as e:
                 raise UsageError(f"{cfg.source}: vr: {_one_line(e)}") from None
             opened.append(vr)
+        from cybercarpet.control.registry import feedback_law
+
+        standalone = feedback_law(cfg.controller.law).standalone()
         meta = log_metadata(cfg.controller, controller, cfg.platform.radius_m, walker_name,
-                            cfg.source)
+                            cfg.source, law_platform if standalone else None)
         try:
             log = LogWriter(log_path, flush_interval_s=cfg.log.flush_interval_s,
                             fsync=cfg.log.fsync, metadata=meta)

@@ -72,7 +72,7 @@ from cybercarpet.live.safety import Mode, OperatorResult, SafetyOutput, SafetySu
 from cybercarpet.live.timing import Clock, FixedRateScheduler, MonotonicClock
 from cybercarpet.live.types import DriveCommand, Limits, PlatformState, TrackerSample
 from cybercarpet.live.world import CycleRecorder, WorldEstimate, WorldOutput
-from cybercarpet.plant.profiles import PlatformProfile
+from cybercarpet.plant.profiles import PlatformProfile, profile_to_json
 from cybercarpet.simulation import SimulationResult, summary_metrics
 
 __all__ = [
@@ -825,9 +825,13 @@ class LiveLoop:
 
 
 def log_metadata(controller_cfg: ControllerConfig, controller: Controller,
-                 boundary_m: float, walker: str, source: str) -> Mapping[str, str]:
-    """The metadata a replay needs to rebuild the controller and the channels."""
-    return {
+                 boundary_m: float, walker: str, source: str,
+                 platform: PlatformProfile | None = None) -> Mapping[str, str]:
+    """The metadata a replay needs to rebuild the controller and the channels; ``platform``:
+    the profile a standalone law was built for (:func:`controller_platform`), so that the
+    replay rebuilds it for the same bounds, drive lag and tracker."""
+    extra = {} if platform is None else {"controller_platform": profile_to_json(platform)}
+    return extra | {
         "controller_config": controller_kwargs_json(controller_cfg),
         "controller": controller.describe(),
         "level": controller.level,

@@ -31,6 +31,7 @@ from cybercarpet.live.loop import (
     controller_config_from_json,
 )
 from cybercarpet.live.types import DriveCommand, PlatformState, TrackerSample
+from cybercarpet.plant.profiles import profile_from_json
 from cybercarpet.simulation import SimulationResult, summary_metrics
 
 __all__ = ["ReplayError", "ReplayResult", "replay_log"]
@@ -103,7 +104,9 @@ def replay_log(path: str | os.PathLike[str]) -> ReplayResult:
         cc = controller_config_from_json(meta["controller_config"])
         rate_hz = float(meta["rate_hz"])
         boundary_m = float(meta["boundary_m"])
-        controller = build_controller(cc, rate_hz)
+        platform = (profile_from_json(meta["controller_platform"])
+                    if "controller_platform" in meta else None)  # fmt: skip
+        controller = build_controller(cc, rate_hz, platform)
     except (ValueError, KeyError, TypeError) as exc:
         raise ReplayError(f"{name}: bad controller metadata: {exc}") from None
     lists = [log.channels.get(t, []) for t in _CYCLE_TOPICS]

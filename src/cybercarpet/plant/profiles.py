@@ -66,6 +66,8 @@ __all__ = [
     "PlatformProfile",
     "SensingModel",
     "load_platform",
+    "profile_from_json",
+    "profile_to_json",
 ]
 
 
@@ -245,6 +247,28 @@ def _section(path: Path, table: object, cls: type, base: Any) -> Any:
         raise PlatformError(f"{path}: {e}") from None
     except TypeError as e:  # pragma: no cover - replace() with checked names
         raise PlatformError(f"{path}: [{section}]: {e}") from None
+
+
+def profile_to_json(profile: PlatformProfile) -> str:
+    """``profile`` as JSON (every field; an unbounded drive's ``inf`` as JSON's ``Infinity``,
+    which :func:`profile_from_json` and Python's json read): what a live log stores so that its
+    replay rebuilds a standalone law for the bounds it was run with."""
+    import dataclasses
+    import json
+
+    return json.dumps(dataclasses.asdict(profile), sort_keys=True)
+
+
+def profile_from_json(text: str) -> PlatformProfile:
+    """Inverse of :func:`profile_to_json`; :class:`PlatformError` names what is wrong."""
+    import json
+
+    try:
+        d = json.loads(text)
+        return PlatformProfile(d["name"], DriveModel(**d["drives"]),
+                               SensingModel(**d["sensing"]), d.get("description", ""))
+    except (ValueError, KeyError, TypeError) as e:
+        raise PlatformError(f"bad platform profile JSON: {e}") from None
 
 
 def load_platform(spec: str | PlatformProfile) -> PlatformProfile:
