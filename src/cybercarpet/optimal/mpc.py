@@ -337,6 +337,7 @@ class _Background:
             raise RuntimeError(f"the MPC's solver process did not start within "
                                f"{ready_timeout_s:g} s")  # fmt: skip
         self._busy = False
+        self._submitted_t_s = math.nan
 
     def submit(self, st: Any, meas: Any, cycle: int) -> bool:
         """Hand an update (the controller's state, the measurement) to the solver process;
@@ -345,14 +346,16 @@ class _Background:
             return False
         self._conn.send((st, meas, cycle))
         self._busy = True
+        self._submitted_t_s = float(meas.t_s)
         return True
 
-    def poll(self) -> tuple[np.ndarray, str, float, int] | None:
-        """``(z, status, seconds, cycle submitted)`` of a finished solve, once; else None."""
+    def poll(self) -> tuple[np.ndarray, str, float, int, float] | None:
+        """``(z, status, seconds, cycle submitted, its measurement's time)`` of a finished
+        solve, once; else None."""
         if self._busy and self._conn.poll():
             self._busy = False
-            done: tuple[np.ndarray, str, float, int] = self._conn.recv()
-            return done
+            z, status, seconds, cycle = self._conn.recv()
+            return z, status, seconds, cycle, self._submitted_t_s
         return None
 
     def close(self) -> None:
@@ -635,8 +638,8 @@ class MpcController:
                 st = self._update(replace(st, submit_cycle=st.cycle), meas)
         else:
             done = bg.poll()
-            if done is not None:
-                st = self._adopt(st, *done, meas.t_s)
+            if done is not None:  # the plan starts where it was asked for: its measurement
+                st = self._adopt(st, *done)
             if due:  # the problem is built and solved in the worker: the cycle only hands over
                 if bg.submit(st, meas, st.cycle):  # busy: the solve in flight is late
                     st = replace(st, submit_cycle=st.cycle)  # (counted when it ends)
