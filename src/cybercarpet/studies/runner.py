@@ -1,8 +1,9 @@
 """Running a study: chunks of runs on an executor, into a Parquet dataset that resumes.
 
 The runs of a :class:`~cybercarpet.studies.spec.Study` are cut into chunks of at most
-``chunk_runs`` consecutive runs that share a platform, a sensing setting and a kind of law
-(compiled, or standalone: not numba's).  A chunk is the unit of work and of resuming:
+:meth:`~cybercarpet.studies.spec.Study.chunk_limit` consecutive runs that share a platform,
+a sensing setting and a kind of law (compiled, or standalone: not numba's).  A chunk is the
+unit of work and of resuming:
 
 - :func:`run_chunk` runs one, wherever it is (this process, a worker process, a Dask worker):
   the compiled laws' runs in one call of the batch simulator on the worker's threads, a
@@ -21,7 +22,6 @@ same, row for row, whatever runs it.
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 import os
@@ -77,6 +77,7 @@ def chunks_of(study: Study) -> list[Chunk]:
     """The study's runs cut into chunks (module doc), in run order."""
     out: list[Chunk] = []
     group: list[RunSpec] = []
+    limits = {k: study.chunk_limit(k) for k in (False, True)}
 
     def close() -> None:
         if group:
@@ -88,7 +89,7 @@ def chunks_of(study: Study) -> list[Chunk]:
             g = group[0]
             same = (g.profile, g.sensing, g.controller.standalone) == (
                 r.profile, r.sensing, r.controller.standalone)  # fmt: skip
-            if not same or len(group) >= study.chunk_runs:
+            if not same or len(group) >= limits[g.controller.standalone]:
                 close()
         group.append(r)
     close()
@@ -159,7 +160,7 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
 
     first = chunk.runs[0]
     platform = study.platform(first.profile, first.sensing)
-    walkers = {r.walk.name: _walker(r.walk, chunk.duration_s) for r in chunk.runs}
+    walkers = {r.walk.name: r.walk.walker(chunk.duration_s) for r in chunk.runs}
     rows: list[dict[str, Any]] = []
     if chunk.standalone:
         for r in chunk.runs:
@@ -192,13 +193,6 @@ def run_chunk(study: Study, chunk: Chunk, threads: int | None = None) -> Any:
         rows = [_row(chunk, r, st, None, figs)
                 for r, (st, figs) in zip(chunk.runs, results, strict=True)]  # fmt: skip
     return pa.Table.from_pylist(rows, schema=dataset_schema(study))
-
-
-@functools.lru_cache(maxsize=512)
-def _walker(walk: Any, duration_s: float | None) -> Any:
-    """``walk.walker(duration_s)``, kept for the process's later chunks (a human-gait walk
-    takes tens of milliseconds to build, as long as hundreds of short runs)."""
-    return walk.walker(duration_s)
 
 
 # --- the folder ------------------------------------------------------------------------------

@@ -9,7 +9,8 @@ an example (``examples/study.toml``)::
     seed = 1                   # the study's seed: every run's tracker seed derives from it
     rate_hz = 250              # control rate of every run [Hz] (default 250, the benchmark's)
     duration_s = 20            # cut every walk to at most this long (default: whole walks)
-    chunk_runs = 64            # runs per chunk, the unit of work and of resuming (default 64)
+    chunk_runs = 64            # runs per chunk, the unit of work and of resuming (default:
+                               # about 2000 simulated seconds, 60 for a standalone law)
 
     [walks]
     scenarios = ["explore", "sudden_*"]   # scenario names or glob patterns over them
@@ -46,6 +47,7 @@ Every error is a :class:`StudyError` naming the file, the line and the key.
 from __future__ import annotations
 
 import fnmatch
+import functools
 import glob
 import hashlib
 import itertools
@@ -73,7 +75,13 @@ __all__ = [
 
 #: Defaults of the ``[study]`` table.
 DEFAULT_RATE_HZ = 250.0
-DEFAULT_CHUNK_RUNS = 64
+#: Simulated seconds per chunk when the file does not say (``chunk_runs``): about a second
+#: of work for a compiled law on one core, a minute for a standalone one (the MPC runs
+#: near real time), so that a chunk in flight is little to lose and chunks spread well.
+CHUNK_SIMULATED_S = 2000.0
+CHUNK_SIMULATED_S_STANDALONE = 60.0
+#: At most this many runs per chunk by default.
+MAX_CHUNK_RUNS = 1000
 DEFAULT_PROFILES = ("prototype",)
 #: Largest number of runs a study may expand to (a guard against a typo in a grid).
 MAX_RUNS = 10_000_000
@@ -192,10 +200,17 @@ class WalkSpec:
     scenario: str
     seed: int | None = None
     file: str | None = None
+    #: a recorded file's content hash (so that a changed file is another walk)
+    digest: str | None = None
     recorded: Any = field(default=None, compare=False, repr=False, hash=False)
 
     def walker(self, duration_s: float | None) -> Any:
-        """The :class:`~cybercarpet.walker.Walker` of this walk."""
+        """The :class:`~cybercarpet.walker.Walker` of this walk, kept for the process's later
+        calls (a human-gait walk takes tens of milliseconds to build, as long as hundreds of
+        short runs)."""
+        return _walker(self, duration_s)
+
+    def _build(self, duration_s: float | None) -> Any:
         from cybercarpet.scenarios import get_scenario, load_path_csv
 
         if self.file is not None:
@@ -205,6 +220,11 @@ class WalkSpec:
         if duration_s is not None and duration_s < w.duration_s:
             w = type(w)(w.name, w.table, float(duration_s), w.description)
         return w
+
+
+@functools.lru_cache(maxsize=512)
+def _walker(walk: WalkSpec, duration_s: float | None) -> Any:
+    return walk._build(duration_s)
 
 
 @dataclass(frozen=True)
@@ -313,7 +333,7 @@ class Study:
     seed: int
     rate_hz: float
     duration_s: float | None
-    chunk_runs: int
+    chunk_runs: int | None
     walks: tuple[WalkSpec, ...]
     controllers: tuple[ControllerConfig, ...]
     profiles: tuple[str, ...]
@@ -363,6 +383,16 @@ class Study:
     def spec_hash(self) -> str:
         text = json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def chunk_limit(self, standalone: bool) -> int:
+        """Runs per chunk: ``chunk_runs`` if the file gives it, else about
+        :data:`CHUNK_SIMULATED_S` (:data:`CHUNK_SIMULATED_S_STANDALONE` for a standalone law)
+        of simulated time, at most :data:`MAX_CHUNK_RUNS` runs."""
+        if self.chunk_runs is not None:
+            return self.chunk_runs
+        longest = max(w.walker(self.duration_s).duration_s for w in self.walks)
+        target = CHUNK_SIMULATED_S_STANDALONE if standalone else CHUNK_SIMULATED_S
+        return max(1, min(MAX_CHUNK_RUNS, int(target // longest)))
 
     def sensing_seed(self, walk: WalkSpec, rep: int) -> int:
         """The tracker's seed of repetition ``rep`` on ``walk``: derived from the study's seed,
@@ -588,11 +618,12 @@ def _walks(path: str, text: str, table: dict[str, Any], base_dir: Path
         for h in hits:
             p = Path(h)
             try:
-                ws = WalkSpec(p.stem, "file", None, str(p.resolve()),
-                              WalkSpec(p.stem, "file", None, str(p.resolve())).walker(None))
+                digest = hashlib.sha256(p.read_bytes()).hexdigest()[:16]
+                walker = WalkSpec(p.stem, "file", None, str(p.resolve()))._build(None)
             except (OSError, ValueError) as e:
                 raise where.error("files", f"{p.name}: {e}") from None
-            digests.append((p.stem, hashlib.sha256(p.read_bytes()).hexdigest()[:16]))
+            ws = WalkSpec(p.stem, "file", None, str(p.resolve()), digest, walker)
+            digests.append((p.stem, digest))
             walks.append(ws)
     if not walks:
         raise where.error(None, "no walks: give scenarios, suites or files")
@@ -670,8 +701,8 @@ def parse_study(text: str, path: str = "<study>", base_dir: Path | None = None,
     duration = st.get("duration_s")
     if duration is not None:
         duration = _number(where, "duration_s", duration, positive=True)
-    chunk = st.get("chunk_runs", DEFAULT_CHUNK_RUNS)
-    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+    chunk = st.get("chunk_runs")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
         raise where.error("chunk_runs", f"must be an integer >= 1, got {chunk!r}")
     name = st.get("name", Path(path).stem)
     if not isinstance(name, str) or not name.strip():
