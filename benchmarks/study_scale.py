@@ -54,6 +54,10 @@ seeds = {seeds}
 
 #: The issue's bound on the cluster path's overhead at this size.
 TARGET_OVERHEAD = 0.15
+#: The region of docs/studies.md that ``--docs`` rewrites.
+DOCS_BEGIN = "<!-- made by benchmarks.study_scale --docs: do not edit -->"
+DOCS_END = "<!-- end of benchmarks.study_scale --docs -->"
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "studies.md"
 
 
 def _timed(study: Any, executor: Any) -> tuple[float, Any]:
@@ -140,16 +144,37 @@ def report(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def docs_text(r: dict[str, Any]) -> str:
+    """The measured section of docs/studies.md."""
+    import datetime
+
+    day = datetime.date.today().isoformat()
+    load = ", ".join(f"{x:.1f}" for x in r["load_avg"])
+    return (f"Measured on {day} ({r['cores']} cores, load average at the end {load}) by "
+            f"`python -m benchmarks.study_scale --docs`, which rewrites this paragraph:\n\n"
+            f"```\n{report(r)}\n```")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="11,200 runs: a smoke test")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE")
+    ap.add_argument("--docs", action="store_true",
+                    help="rewrite the measured section of docs/studies.md (refused with --quick)")
     args = ap.parse_args(argv)
+    if args.docs and args.quick:
+        ap.error("--docs is refused with --quick: quick sizes are not the figures")
     r = measure(args.quick)
     print(report(r))
     if args.json:
         args.json.write_text(json.dumps(r, indent=2) + "\n")
-    return 0 if r["datasets_equal"] else 2
+    if not r["datasets_equal"]:
+        return 2
+    if args.docs:
+        from cybercarpet._files import rewrite_marked
+
+        rewrite_marked(DOCS, DOCS_BEGIN, DOCS_END, docs_text(r))
+    return 0
 
 
 if __name__ == "__main__":
