@@ -307,6 +307,7 @@ def cmd_run(args: argparse.Namespace, ui: _cli.UI) -> int:
 
 def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     from cybercarpet.live.config import ConfigError, LoopConfig, load_config
+    from cybercarpet.live.foxglove import FoxgloveScene
     from cybercarpet.live.log import LogWriter
     from cybercarpet.live.loop import (
         LiveLoop,
@@ -399,8 +400,12 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         meta = log_metadata(cfg.controller, controller, cfg.platform.radius_m, walker_name,
                             cfg.source)
         try:
+            scene = (FoxgloveScene(cfg.platform.radius_m, cfg.platform.safe_radius_m,
+                                   tf_rate_hz=min(cfg.log.foxglove_tf_rate_hz, rate),
+                                   scene_rate_hz=cfg.log.foxglove_scene_rate_hz)
+                     if cfg.log.foxglove_tf_rate_hz or cfg.log.foxglove_scene_rate_hz else None)
             log = LogWriter(log_path, flush_interval_s=cfg.log.flush_interval_s,
-                            fsync=cfg.log.fsync, metadata=meta)
+                            fsync=cfg.log.fsync, metadata=meta, scene=scene)
         except (OSError, ValueError) as e:
             reason = getattr(e, "strerror", None) or e
             raise UsageError(f"{option}: cannot create '{log_path}': {reason}") from None

@@ -270,6 +270,10 @@ class LogConfig:
     path: str = "cybercarpet-{timestamp}.mcap"
     flush_interval_s: float = 0.5
     fsync: bool = False
+    #: rate of Foxglove's /tf (frame transforms) channel, Hz; 0: none (docs/logs.md)
+    foxglove_tf_rate_hz: float = 50.0
+    #: rate of Foxglove's /scene (3D scene entities) channel, Hz; 0: none
+    foxglove_scene_rate_hz: float = 10.0
 
     def resolve_path(self, when: _dt.datetime | None = None) -> Path:
         """The log path (see :func:`resolve_log_path`)."""
@@ -798,6 +802,10 @@ def _log(t: _Table | None) -> LogConfig:
         flush_interval_s=t.number("flush_interval_s", d.flush_interval_s, lo=0.0, lo_incl=False,
                                   hi=10.0),
         fsync=t.boolean("fsync", d.fsync),
+        foxglove_tf_rate_hz=t.number("foxglove_tf_rate_hz", d.foxglove_tf_rate_hz, lo=0.0,
+                                     hi=1000.0),
+        foxglove_scene_rate_hz=t.number("foxglove_scene_rate_hz", d.foxglove_scene_rate_hz,
+                                        lo=0.0, hi=100.0),
     )
     t.done()
     return cfg

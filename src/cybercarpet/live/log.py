@@ -36,6 +36,7 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from cybercarpet.live.foxglove import FOXGLOVE_CHANNELS, FoxgloveScene, foxglove_schema
 from cybercarpet.live.safety import COUNTER_NAMES, SafetyEvent, SafetyOutput
 from cybercarpet.live.types import PlatformState, TrackerSample
 
@@ -208,6 +209,8 @@ class LogWriter:
             (default ``t0_s``); the loop sets :attr:`run_start_s` when its cycle grid starts.
         chunk_size: MCAP chunk size in bytes (chunks are also closed at every flush).
         metadata: extra string key/values stored in the file's metadata record.
+        scene: also write Foxglove's well-known ``/tf`` and ``/scene`` channels
+            (:mod:`cybercarpet.live.foxglove`) with this scene; None: only :data:`CHANNELS`.
 
     Use as a context manager or call :meth:`close`.
     """
@@ -223,6 +226,7 @@ class LogWriter:
         chunk_size: int = 64 * 1024,
         metadata: Mapping[str, str] | None = None,
         run_start_s: float | None = None,
+        scene: FoxgloveScene | None = None,
     ) -> None:
         """Create the file, write the header, schemas, channels and metadata."""
         if not hasattr(Writer, "flush"):
@@ -260,6 +264,15 @@ class LogWriter:
             sid = self._writer.register_schema(
                 name=str(schema["title"]), encoding="jsonschema",
                 data=json.dumps(schema).encode("utf-8"))
+            self._channel_ids[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=sid)
+            self._seq[topic] = 0
+        #: the Foxglove scene written with the cycles (None: no Foxglove channels)
+        self.scene = scene
+        for topic in scene.topics if scene is not None else ():
+            name = FOXGLOVE_CHANNELS[topic]
+            sid = self._writer.register_schema(name=name, encoding="jsonschema",
+                                               data=foxglove_schema(name))
             self._channel_ids[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid)
             self._seq[topic] = 0
@@ -376,6 +389,24 @@ class LogWriter:
         ):
             if fields is not None:
                 self.write(topic, t_s, fields)
+
+    def write_scene(self, t_s: float, theta_rad: float, v_m_s: float, x_m: float, y_m: float,
+                    theta_w_rad: float) -> None:
+        """Give one cycle to the Foxglove :attr:`scene` (nothing without one) and write the
+        ``/tf`` and ``/scene`` messages it makes of it (:meth:`FoxgloveScene.cycle`)."""
+        if self.scene is None:
+            return
+        if self._closed:
+            raise ValueError(f"log {str(self.path)!r} is closed")
+        log_time = self._log_time(t_s)
+        for topic, message in self.scene.cycle(t_s, log_time, theta_rad, v_m_s, x_m, y_m,
+                                               theta_w_rad):
+            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode("utf-8")
+            seq = self._seq[topic]
+            self._seq[topic] = seq + 1
+            self._writer.add_message(self._channel_ids[topic], log_time=log_time, data=data,
+                                     publish_time=log_time, sequence=seq & 0xFFFFFFFF)
+        self._maybe_flush()
 
     def write_event(self, t_s: float, kind: str, message: str) -> None:
         """Write an event (operator command, fault, stop with its reason, ...) at loop time

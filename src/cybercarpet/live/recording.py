@@ -147,3 +147,4 @@ def write_cycle(log: LogWriter, now: float, sample: TrackerSample | None, out: S
                                "norm_m_s2": math.hypot(ax_w, ay_w)},
         safety=safety_record(out),
     )
+    log.write_scene(now, state.theta_rad, state.v_m_s, x, y, tw)  # Foxglove's /tf, /scene
