@@ -15,6 +15,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
   (:mod:`.tune`);
 * ``report DIR`` -- the summary, heat maps and Pareto front of a study's dataset
   (:mod:`.report`);
+* ``animate RUN_DIR|LOG.mcap --out FILE.gif|.mp4`` -- a run's top view and virtual world
+  as an animation (:mod:`.animate`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
 * ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
 
@@ -42,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 from cybercarpet import __version__
 from cybercarpet import limits as _limits  # numba-free: the bounds of a run
 from cybercarpet.control import registry as _laws  # numba-free: the law names and docs
+from cybercarpet.interfaces.animate import add_animate
 from cybercarpet.interfaces.bench import add_bench
 
 # The shared parts of every subcommand live in .common (so that live_cli need not import this
@@ -80,9 +83,9 @@ from cybercarpet.interfaces.common import (  # noqa: F401 - re-exported (optimiz
 from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
 from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
+from cybercarpet.interfaces.report import add_report
 from cybercarpet.interfaces.sweep import add_sweep
 from cybercarpet.interfaces.tune import add_tune
-from cybercarpet.interfaces.report import add_report
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -768,6 +771,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_sweep,
     add_tune,
     add_report,
+    add_animate,
     add_run,
     add_replay,
     add_config,

@@ -399,6 +399,7 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
             opened.append(vr)
         meta = log_metadata(cfg.controller, controller, cfg.platform.radius_m, walker_name,
                             cfg.source)
+        meta = {**meta, "safe_radius_m": repr(cfg.platform.safe_radius_m)}  # for animate
         try:
             scene = (FoxgloveScene(cfg.platform.radius_m, cfg.platform.safe_radius_m,
                                    tf_rate_hz=min(cfg.log.foxglove_tf_rate_hz, rate),
