@@ -151,3 +151,21 @@ def test_scene_draws_disc_safe_ring_walker_and_trail(run_log: tuple[Path, LogDat
     # the trail's points are walker positions of the last 5 s, in order
     assert (trail[-1]["x"], trail[-1]["y"]) in recent
     assert all((p["x"], p["y"]) in recent for p in trail)
+
+
+def test_animate_draws_the_live_log_at_half_speed(run_log: tuple[Path, LogData],
+                                                   tmp_path: Path) -> None:
+    from PIL import Image
+
+    from cybercarpet.interfaces.animate import frame_count
+    from cybercarpet.interfaces.cli import main
+
+    path, log = run_log
+    out = tmp_path / "live.gif"
+    assert main(["animate", str(path), "--out", str(out), "--fps", "4", "--speed", "0.5",
+                 "-q"]) == 0
+    span_s = log.channels["/platform"][-1]["t_s"] - log.channels["/platform"][0]["t_s"]
+    with Image.open(out) as im:
+        # frame k at t = 0.5 k / 4 s: floor(span * 4 / 0.5) + 1 frames
+        assert im.n_frames == math.floor(span_s * 4 / 0.5 + 1e-9) + 1
+        assert im.n_frames == frame_count(span_s, 0.5, 4)
