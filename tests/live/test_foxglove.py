@@ -169,3 +169,34 @@ def test_animate_draws_the_live_log_at_half_speed(run_log: tuple[Path, LogData],
         # frame k at t = 0.5 k / 4 s: floor(span * 4 / 0.5) + 1 frames
         assert im.n_frames == math.floor(span_s * 4 / 0.5 + 1e-9) + 1
         assert im.n_frames == frame_count(span_s, 0.5, 4)
+
+
+def test_shipped_layout_names_only_what_the_log_has(run_log: tuple[Path, LogData]) -> None:
+    import json
+    from importlib import resources
+
+    _, log = run_log
+    layout = json.loads((resources.files("cybercarpet") / "data" / "foxglove"
+                         / "layout.json").read_text("utf-8"))
+    panels: list[dict[str, Any]] = []
+
+    def walk(node: dict[str, Any]) -> None:
+        if node.get("type") == "panel":
+            panels.append(node)
+        for item in node.get("items", []):
+            walk(item["content"])
+
+    walk(layout["content"])
+    frames = {t["child_frame_id"] for m in log.channels["/tf"] for t in m["transforms"]}
+    kinds = {p["panelType"] for p in panels}
+    assert {"ThreeDee", "Plot", "StateTransitions"} <= kinds
+    for p in panels:
+        cfg = p["config"]
+        if p["panelType"] == "ThreeDee":
+            assert cfg["fixedFrame"] in frames | {"world"}
+        for series in cfg.get("paths", []):
+            topic, _, fld = series["value"].partition(".")
+            assert topic in log.channels and log.channels[topic], series
+            assert fld.split(".")[0] in log.channels[topic][0], series
+        if "topicPath" in cfg:
+            assert cfg["topicPath"] in log.channels
