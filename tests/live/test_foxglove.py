@@ -140,15 +140,15 @@ def test_scene_draws_disc_safe_ring_walker_and_trail(run_log: tuple[Path, LogDat
     assert ents["platform"]["frame_id"] == "platform" and ents["walker"]["frame_id"] == "walker"
     ring = ents["safe_radius"]["lines"][0]
     assert ring["type"] == 1  # LINE_LOOP
-    radii = {round(math.hypot(p["x"], p["y"]), 9) for p in ring["points"]}
+    radii = {round(math.hypot(p["x"], p["y"]), 3) for p in ring["points"]}  # drawn to 0.1 mm
     (safe,) = radii
     assert 0 < safe <= radius
     trail = ents["trail"]["lines"][0]["points"]
     t_end = last["t_s"]
-    recent = [(m["x_m"], m["y_m"]) for m in log.channels["/walker"]
+    recent = [(round(m["x_m"], 4), round(m["y_m"], 4)) for m in log.channels["/walker"]
               if "x_m" in m and t_end - 5.0 <= m["t_s"] <= t_end]
     assert len(trail) >= 10
-    # the trail's points are walker positions of the last 5 s, in order
+    # the trail's points are walker positions of the last 5 s (drawn to 0.1 mm)
     assert (trail[-1]["x"], trail[-1]["y"]) in recent
     assert all((p["x"], p["y"]) in recent for p in trail)
 

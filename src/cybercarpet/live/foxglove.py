@@ -86,7 +86,8 @@ def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
 
 
 def _point(x: float, y: float, z: float = 0.0) -> dict[str, float]:
-    return {"x": x, "y": y, "z": z}
+    """A drawn point, to 0.1 mm (shorter JSON: its encoding is most of the scene's cost)."""
+    return {"x": round(x, 4), "y": round(y, 4), "z": z}
 
 
 def _line(kind: int, points: list[dict[str, float]], color: dict[str, float],
@@ -187,7 +188,7 @@ class FoxgloveScene:
                 tfs.append(_transform(ns, "world", "walker", x_m, y_m, theta_w_rad))
             if tfs:
                 out.append(("/tf", {"transforms": tfs}))
-        if walker_ok and (not self._trail or t_s - self._trail[-1][0] >= 0.02):
+        if walker_ok and (not self._trail or t_s - self._trail[-1][0] >= 0.05):
             self._trail.append((t_s, x_m, y_m))
         while self._trail and t_s - self._trail[0][0] > self.trail_s:
             self._trail.popleft()
