@@ -401,8 +401,8 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
 
         standalone = feedback_law(cfg.controller.law).standalone()
         meta = log_metadata(cfg.controller, controller, cfg.platform.radius_m, walker_name,
-                            cfg.source, law_platform if standalone else None)
-        meta = {**meta, "safe_radius_m": repr(cfg.platform.safe_radius_m)}  # for animate
+                            cfg.source, law_platform if standalone else None,
+                            cfg.platform.safe_radius_m)
         try:
             scene = (FoxgloveScene(cfg.platform.radius_m, cfg.platform.safe_radius_m,
                                    tf_rate_hz=min(cfg.log.foxglove_tf_rate_hz, rate),

@@ -826,11 +826,15 @@ class LiveLoop:
 
 def log_metadata(controller_cfg: ControllerConfig, controller: Controller,
                  boundary_m: float, walker: str, source: str,
-                 platform: PlatformProfile | None = None) -> Mapping[str, str]:
+                 platform: PlatformProfile | None = None,
+                 safe_radius_m: float | None = None) -> Mapping[str, str]:
     """The metadata a replay needs to rebuild the controller and the channels; ``platform``:
     the profile a standalone law was built for (:func:`controller_platform`), so that the
-    replay rebuilds it for the same bounds, drive lag and tracker."""
+    replay rebuilds it for the same bounds, drive lag and tracker; ``safe_radius_m``: the
+    platform's safe radius (``animate`` and ``view`` draw it)."""
     extra = {} if platform is None else {"controller_platform": profile_to_json(platform)}
+    if safe_radius_m is not None:
+        extra["safe_radius_m"] = repr(float(safe_radius_m))
     return extra | {
         "controller_config": controller_kwargs_json(controller_cfg),
         "controller": controller.describe(),
