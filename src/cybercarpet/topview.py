@@ -49,7 +49,8 @@ class TrackError(ValueError):
 class Track:
     """A run's time series (SI units; arrays of equal length, ``t_s`` increasing).
 
-    ``safe_radius_m`` is the live loop's safe radius (None: not known, a simulation)."""
+    ``safe_radius_m`` is the live loop's safe radius (a simulation: the metrics' safe radius,
+    :data:`cybercarpet.analysis.metrics.DEFAULT_THRESHOLDS`; None: not known)."""
 
     t_s: np.ndarray
     x_m: np.ndarray
@@ -110,9 +111,14 @@ def track_from_run_dir(path: str | os.PathLike[str],
     if data.shape[1] != len(header):
         raise TrackError(f"{csv_path}: {data.shape[1]} values per row, {len(header)} names")
     col = {name: data[:, header.index(name)] for name in TRACK_COLUMNS}
+    from cybercarpet.analysis.metrics import DEFAULT_THRESHOLDS
+
+    # a simulation has no live safety radius; the metrics' safe radius is the one its
+    # left_safe_radius figure uses (docs/metrics.md)
     return Track(col["t"], col["x"], col["y"], col["theta"], col["theta_w"], col["v"],
                  col["omega"], col["virtual_x"], col["virtual_y"], col["virtual_heading"],
-                 platform_radius_m=radius_m, source=str(folder))
+                 platform_radius_m=radius_m, safe_radius_m=DEFAULT_THRESHOLDS.safe_radius_m,
+                 source=str(folder))
 
 
 def _ffill(a: np.ndarray) -> np.ndarray:

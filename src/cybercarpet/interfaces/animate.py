@@ -33,10 +33,10 @@ __all__ = ["ANIMATION_FORMATS", "add_animate", "cmd_animate", "frame_count", "wr
 ANIMATION_FORMATS = {".gif": "Pillow", ".mp4": "ffmpeg (H.264)"}
 
 _DESCRIPTION = """\
-Animate a run: the top view of the platform (the disc, the safe radius of a live run, the
-belt axis X_T at the turntable angle theta with the belt surface's velocity, the walker with
-its heading and a trail of the last seconds) beside the virtual world (the walker's path so
-far and heading), with a time stamp and v, omega.
+Animate a run: the top view of the platform (the disc; the safe radius, a live run's or, for
+a simulation, the metrics'; the belt axis X_T at the turntable angle theta with the belt
+surface's velocity; the walker with its heading and a trail of the last seconds) beside the
+virtual world (the walker's path so far and heading), with a time stamp and v, omega.
 
 SOURCE is a simulation output folder ('cybercarpet simulate ... --out DIR' writes
 DIR/timeseries.csv) or a live log ('cybercarpet run' writes an MCAP file; a truncated one is
