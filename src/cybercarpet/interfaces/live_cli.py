@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from cybercarpet.interfaces import common as _cli  # shared with cli.py, which registers us
+from cybercarpet.live.foxglove_stream import DEFAULT_FOXGLOVE_PORT
 
 UsageError = _cli.UsageError
 _one_line = _cli._one_line
@@ -147,6 +148,20 @@ def add_run(subparsers: Any, common: argparse.ArgumentParser) -> None:
                         "operator sockets, open the VR output and the CAN bus, read each "
                         "drive's identity 0x1000/0x1018 over SDO) without enabling a drive or "
                         "creating the log, then exit: 0, or 2 with one line naming what failed")
+    p.add_argument("--foxglove", type=int, nargs="?", const=DEFAULT_FOXGLOVE_PORT, default=None,
+                   metavar="PORT",
+                   help=f"also stream the log's channels (/tf, /scene and the project's own) "
+                        f"live over the Foxglove SDK's WebSocket server on 127.0.0.1:PORT "
+                        f"(default PORT {DEFAULT_FOXGLOVE_PORT}; 0: any free port); "
+                        f"'listening: foxglove ws://HOST:PORT' is printed at start; connect "
+                        f"Foxglove there (docs/logs.md)")
+    p.add_argument("--foxglove-bind", default=None, metavar="ADDR",
+                   help="address of the Foxglove server (default 127.0.0.1, this machine "
+                        "only); another address needs --foxglove-allow")
+    p.add_argument("--foxglove-allow", action="append", default=None, metavar="NET",
+                   help="IPv4 address or network allowed to connect to a non-loopback "
+                        "--foxglove-bind (repeatable, e.g. 192.168.1.0/24); others are "
+                        "refused")
     p.set_defaults(func=cmd_run)
 
 
@@ -355,6 +370,18 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         validate_port("--operator-port", args.operator_port, allow_zero=True)
     except ValueError as e:
         raise UsageError(_one_line(e)) from None
+    foxglove_host = "127.0.0.1" if args.foxglove_bind is None else args.foxglove_bind
+    if args.foxglove is None and (args.foxglove_bind is not None or args.foxglove_allow):
+        raise UsageError("--foxglove-bind and --foxglove-allow need --foxglove")
+    if args.foxglove is not None:
+        from cybercarpet.live.foxglove_stream import check_allowed_clients
+
+        try:
+            validate_port("--foxglove", args.foxglove, allow_zero=True)
+            check_allowed_clients(foxglove_host, args.foxglove_allow,
+                                  option="--foxglove-allow", bind_option="--foxglove-bind")
+        except ValueError as e:
+            raise UsageError(_one_line(e)) from None
     from cybercarpet.live.config import resolve_log_path
 
     option = "--log" if args.log is not None else f"{cfg.source}: log.path"
@@ -414,6 +441,18 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
             reason = getattr(e, "strerror", None) or e
             raise UsageError(f"{option}: cannot create '{log_path}': {reason}") from None
         opened.append(log)
+        stream = None
+        if args.foxglove is not None:  # fed by the log thread (LogWriter.stream)
+            from cybercarpet.live.foxglove_stream import FoxgloveStream
+
+            try:
+                stream = FoxgloveStream(log.channel_schemas, port=args.foxglove,
+                                        host=foxglove_host, allowed=args.foxglove_allow)
+            except (OSError, ValueError) as e:
+                raise UsageError(f"--foxglove {args.foxglove}: cannot serve on "
+                                 f"{foxglove_host}:{args.foxglove}: {_one_line(e)}") from None
+            opened.append(stream)
+            log.stream = stream
         stats = getattr(tracker, "stats", None)
         if stats is not None:  # the tracker source's counts (rejections by reason) at the end
             log.add_final_counters("tracker", lambda: tracker.stats)
@@ -426,6 +465,8 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         ui.err.write(f"{_cli.PROG} run: operator key (for arm/start/quit; set {KEY_ENV} or "
                      f"[operator] key_file to choose one): {key.text}\n")
     _print_listening(ui, tracker, operator, vr)
+    if stream is not None:
+        print(f"{_cli.PROG} run: listening: foxglove {stream.url}", file=ui.err, flush=True)
     if args.keyboard:
         walker_name = "keyboard"
     status = None if ui.quiet else ui.warn
@@ -466,6 +507,8 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         _discard_log(log_path)
         raise UsageError(f"cannot start: {_startup_problem(cfg, e)}") from None
     finally:
+        if stream is not None:  # the loop has ended (its log thread too): stop the server
+            stream.close()
         if keyboard is not None:
             keyboard.close()
         for s, h in previous.items():

@@ -211,6 +211,10 @@ class LogWriter:
         metadata: extra string key/values stored in the file's metadata record.
         scene: also write Foxglove's well-known ``/tf`` and ``/scene`` channels
             (:mod:`cybercarpet.live.foxglove`) with this scene; None: only :data:`CHANNELS`.
+        stream: also hand every message, as written, to ``stream.publish(topic,
+            log_time_ns, data)`` (:class:`cybercarpet.live.foxglove_stream.FoxgloveStream`,
+            ``run --foxglove``); its channels are :attr:`channel_schemas`.  Set it before
+            the first message (also as the attribute :attr:`stream`).
 
     Use as a context manager or call :meth:`close`.
     """
@@ -227,6 +231,7 @@ class LogWriter:
         metadata: Mapping[str, str] | None = None,
         run_start_s: float | None = None,
         scene: FoxgloveScene | None = None,
+        stream: Any = None,
     ) -> None:
         """Create the file, write the header, schemas, channels and metadata."""
         if not hasattr(Writer, "flush"):
@@ -260,10 +265,15 @@ class LogWriter:
         self._writer.start(profile="", library="cybercarpet")
         self._channel_ids: dict[str, int] = {}
         self._seq: dict[str, int] = {}
+        #: topic -> (schema name, JSON Schema bytes) of every channel of the file
+        self.channel_schemas: dict[str, tuple[str, bytes]] = {}
+        #: receives every message as written (None: nothing streamed); see ``stream``
+        self.stream = stream
         for topic, schema in SCHEMAS.items():
+            data = json.dumps(schema).encode("utf-8")
+            self.channel_schemas[topic] = (str(schema["title"]), data)
             sid = self._writer.register_schema(
-                name=str(schema["title"]), encoding="jsonschema",
-                data=json.dumps(schema).encode("utf-8"))
+                name=str(schema["title"]), encoding="jsonschema", data=data)
             self._channel_ids[topic] = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=sid)
             self._seq[topic] = 0
@@ -271,6 +281,7 @@ class LogWriter:
         self.scene = scene
         for topic in scene.topics if scene is not None else ():
             name = FOXGLOVE_CHANNELS[topic]
+            self.channel_schemas[topic] = (name, foxglove_schema(name))
             sid = self._writer.register_schema(name=name, encoding="jsonschema",
                                                data=foxglove_schema(name))
             self._channel_ids[topic] = self._writer.register_channel(
@@ -365,6 +376,8 @@ class LogWriter:
         self._seq[topic] = seq + 1
         self._writer.add_message(self._channel_ids[topic], log_time=log_time, data=data,
                                  publish_time=log_time, sequence=seq & 0xFFFFFFFF)
+        if self.stream is not None:
+            self.stream.publish(topic, log_time, data)
         self._maybe_flush()
 
     def write_cycle(
@@ -406,6 +419,8 @@ class LogWriter:
             self._seq[topic] = seq + 1
             self._writer.add_message(self._channel_ids[topic], log_time=log_time, data=data,
                                      publish_time=log_time, sequence=seq & 0xFFFFFFFF)
+            if self.stream is not None:
+                self.stream.publish(topic, log_time, data)
         self._maybe_flush()
 
     def write_event(self, t_s: float, kind: str, message: str) -> None:
