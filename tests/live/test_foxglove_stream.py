@@ -7,7 +7,8 @@ opcode 0x01, u32 subscription id, u64 log time, payload) connects, finds ``/tf``
 ``/scene`` advertised with Foxglove's JSON Schemas, subscribes, and checks what it receives:
 valid ``foxglove.FrameTransforms`` (the shipped JSON Schema), rotations that are unit
 quaternions about z, and the very messages the MCAP log holds at the same log times (the
-stream is the log, live).  When the loop ends the server is gone.
+stream is the log, live), a per-cycle channel (``/platform``) at most at the default 50 Hz
+cap.  When the loop ends the server is gone.
 
 The relay of a non-loopback bind is tested in-process: it refuses a peer outside the allowed
 networks before any byte reaches the server, and passes an allowed one through.
@@ -84,10 +85,10 @@ def test_run_foxglove_streams_the_log_channels(tmp_path: Any) -> None:
                     "json", name, "jsonschema")
                 assert json.loads(ch["schema"]) == json.loads(foxglove_schema(name))
             assert {"/platform", "/walker", "/safety"} <= set(channels)  # the project's own
-            subs = {1: "/tf", 2: "/scene"}
+            subs = {1: "/tf", 2: "/scene", 3: "/platform"}
             ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                 {"id": i, "channelId": channels[t]["id"]} for i, t in subs.items()]}))
-            got = _receive(ws, subs, {"/tf": 5, "/scene": 1}, timeout_s=60.0)
+            got = _receive(ws, subs, {"/tf": 5, "/scene": 1, "/platform": 10}, timeout_s=60.0)
         proc.command("quit", signed=True)  # the loop ends: the server must stop with it
         done = proc.wait(60.0)
     assert done.returncode == 0, done.stderr
@@ -104,6 +105,11 @@ def test_run_foxglove_streams_the_log_channels(tmp_path: Any) -> None:
             assert math.isclose(math.hypot(q["z"], q["w"]), 1.0, rel_tol=1e-12)
     jsonschema.Draft202012Validator(
         json.loads(foxglove_schema("foxglove.SceneUpdate"))).validate(got["/scene"][0][1])
+    # /platform, a per-cycle channel (100 Hz here), streamed at the default cap of 50 Hz
+    # on a 20 ms grid: message i at or after grid point i, before point i + 1 (the next
+    # 100 Hz cycle), so n messages span more than n - 2 steps
+    times = [t for t, _ in got["/platform"]]
+    assert times[-1] - times[0] > (len(times) - 2) * 20_000_000
     # the stream carries the log's messages: same log time, same payload
     assert done.log_path is not None
     log = read_log(done.log_path)
@@ -142,8 +148,12 @@ def test_relay_refuses_a_peer_outside_the_allowed_networks() -> None:
         port = stream.address[1]
         with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
             s.settimeout(5)
-            s.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")
-            assert s.recv(1024) == b""  # closed without an answer
+            try:  # closed without an answer: end of stream, or a reset if our bytes were
+                s.sendall(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n")  # still unread
+                answer = s.recv(1024)
+            except (ConnectionResetError, BrokenPipeError):
+                answer = b""
+            assert answer == b""
         assert stream._relay is not None and stream._relay.refused == 1
     finally:
         stream.close()

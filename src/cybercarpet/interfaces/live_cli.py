@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from cybercarpet.interfaces import common as _cli  # shared with cli.py, which registers us
-from cybercarpet.live.foxglove_stream import DEFAULT_FOXGLOVE_PORT
+from cybercarpet.live.foxglove_stream import DEFAULT_FOXGLOVE_PORT, DEFAULT_STREAM_RATE_HZ
 
 UsageError = _cli.UsageError
 _one_line = _cli._one_line
@@ -162,6 +162,11 @@ def add_run(subparsers: Any, common: argparse.ArgumentParser) -> None:
                    help="IPv4 address or network allowed to connect to a non-loopback "
                         "--foxglove-bind (repeatable, e.g. 192.168.1.0/24); others are "
                         "refused")
+    p.add_argument("--foxglove-rate", type=float, default=DEFAULT_STREAM_RATE_HZ, metavar="HZ",
+                   help=f"stream the per-cycle channels (/platform, /safety, ...) at most at HZ "
+                        f"(default {DEFAULT_STREAM_RATE_HZ:g}; 0: every cycle); /tf, /scene, "
+                        f"/events and /counters are streamed in full, the log keeps every "
+                        f"cycle")
     p.set_defaults(func=cmd_run)
 
 
@@ -373,6 +378,9 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     foxglove_host = "127.0.0.1" if args.foxglove_bind is None else args.foxglove_bind
     if args.foxglove is None and (args.foxglove_bind is not None or args.foxglove_allow):
         raise UsageError("--foxglove-bind and --foxglove-allow need --foxglove")
+    if not (math.isfinite(args.foxglove_rate) and args.foxglove_rate >= 0):
+        raise UsageError(f"--foxglove-rate must be >= 0 (0: every cycle), got "
+                         f"{args.foxglove_rate:g}")
     if args.foxglove is not None:
         from cybercarpet.live.foxglove_stream import check_allowed_clients
 
@@ -447,7 +455,8 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
 
             try:
                 stream = FoxgloveStream(log.channel_schemas, port=args.foxglove,
-                                        host=foxglove_host, allowed=args.foxglove_allow)
+                                        host=foxglove_host, allowed=args.foxglove_allow,
+                                        rate_hz=args.foxglove_rate)
             except (OSError, ValueError) as e:
                 raise UsageError(f"--foxglove {args.foxglove}: cannot serve on "
                                  f"{foxglove_host}:{args.foxglove}: {_one_line(e)}") from None

@@ -14,6 +14,13 @@ call into the SDK (Rust), which queues the bytes for each subscribed client and 
 its own threads; a channel nobody subscribed to costs one check.  A slow client loses the
 oldest messages of its queue (the SDK's ``message_backlog_size``), it never slows the log.
 
+Rate: the project's per-cycle channels (``/platform``, ``/safety``, ...) are streamed at most at
+``rate_hz`` (default 50 Hz: every 5th cycle at 250 Hz) -- enough to watch and plot, while each
+streamed message costs the server tens of microseconds of CPU beside the loop
+(``benchmarks/log_cost.py``); the log keeps every cycle.  ``/tf`` and ``/scene`` (already at
+their own rates), ``/events`` and ``/counters`` (rare, and none may be missed) are streamed
+in full.
+
 Bind address: loopback (``127.0.0.1``) unless asked otherwise.  The SDK's server does not say
 who connects, so a wider bind follows the tracker's rule
 (:func:`cybercarpet.live.tracker.base.check_allowed_senders`): a non-loopback address needs
@@ -24,16 +31,22 @@ relay (:class:`_Relay`) that accepts a TCP connection only from an allowed addre
 from __future__ import annotations
 
 import ipaddress
+import math
 import selectors
 import socket
 import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-__all__ = ["DEFAULT_FOXGLOVE_PORT", "FoxgloveStream", "check_allowed_clients"]
+__all__ = ["DEFAULT_FOXGLOVE_PORT", "DEFAULT_STREAM_RATE_HZ", "EVERY_MESSAGE", "FoxgloveStream",
+           "check_allowed_clients"]
 
 #: Foxglove's usual WebSocket port (the app's default for "Foxglove WebSocket").
 DEFAULT_FOXGLOVE_PORT = 8765
+#: default cap of the streamed rate of the per-cycle channels, Hz
+DEFAULT_STREAM_RATE_HZ = 50.0
+#: topics streamed in full, whatever ``rate_hz``
+EVERY_MESSAGE = frozenset({"/tf", "/scene", "/events", "/counters"})
 _LOOPBACK = "127.0.0.1"
 
 
@@ -45,6 +58,8 @@ class FoxgloveStream:
         port: TCP port, 0: a free one chosen by the OS (:attr:`address` gives it).
         host: bind address (IPv4); not loopback: ``allowed`` is required.
         allowed: IPv4 addresses or networks allowed to connect when ``host`` is not loopback.
+        rate_hz: at most this many messages per second of each topic not in
+            :data:`EVERY_MESSAGE` (by log time); 0: every message.
         name: the server name shown by Foxglove.
 
     Raises:
@@ -54,11 +69,19 @@ class FoxgloveStream:
 
     def __init__(self, channels: Mapping[str, tuple[str, bytes]], *, port: int = 0,
                  host: str = _LOOPBACK, allowed: Sequence[str] | None = None,
+                 rate_hz: float = DEFAULT_STREAM_RATE_HZ,
                  name: str = "cybercarpet run") -> None:
         import foxglove
         from foxglove import Channel, Context, Schema
 
+        if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz >= 0):
+            raise ValueError(f"rate_hz must be a finite number >= 0 (0: every message), "
+                             f"got {rate_hz!r}")
         networks = check_allowed_clients(host, allowed)
+        #: topic -> least log-time step between two streamed messages, ns
+        self._step_ns = {t: round(1e9 / rate_hz) for t in channels
+                         if rate_hz > 0 and t not in EVERY_MESSAGE}
+        self._next_ns: dict[str, int] = {}
         self._context = Context()
         self._relay: _Relay | None = None
         inner_port = port if networks is None else 0
@@ -79,6 +102,7 @@ class FoxgloveStream:
             self._server.stop()
             raise
         self.messages = 0  #: messages handed to the server
+        self.decimated = 0  #: messages not streamed (above ``rate_hz``)
         self.errors = 0  #: messages the SDK refused (the log goes on)
         self._closed = False
 
@@ -101,6 +125,14 @@ class FoxgloveStream:
         channel = self._channels.get(topic)
         if channel is None or self._closed:
             return
+        step = self._step_ns.get(topic)
+        if step is not None:  # on a grid of ``step`` (no drift), skipping what it missed
+            due = self._next_ns.get(topic, log_time_ns)
+            if log_time_ns < due:
+                self.decimated += 1
+                return
+            # the next grid point, or one step from now after falling behind
+            self._next_ns[topic] = due + step if due + step > log_time_ns else log_time_ns + step
         try:
             channel.base.log(data, log_time_ns)
             self.messages += 1
