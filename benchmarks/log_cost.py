@@ -245,10 +245,10 @@ def main(argv: list[str] | None = None) -> int:
                       + f" ({time.monotonic() - t:.0f} s)", flush=True)
     figures = summarise(runs)
     load1 = os.getloadavg()
-    print(f"\n{'variant':8s} {'jitter p50':>11s} {'p99':>9s} {'max':>9s} {'overruns':>9s} "
+    print(f"\n{'variant':11s} {'jitter p50':>11s} {'p99':>9s} {'max':>9s} {'overruns':>9s} "
           f"{'CPU/cycle':>10s}   ratios to off (p50, p99, overruns, CPU)")
     for v, f in figures.items():
-        print(f"{v:8s} {f['jitter_p50_us']:8.0f} us {f['jitter_p99_us']:6.0f} us "
+        print(f"{v:11s} {f['jitter_p50_us']:8.0f} us {f['jitter_p99_us']:6.0f} us "
               f"{f['jitter_max_us']:6.0f} us {f['overruns_per_run']:9.1f} "
               f"{f['cpu_us_per_cycle']:7.0f} us   "
               + ", ".join(f"{f.get(r, math.nan):.2f}" for r in _RATIOS))

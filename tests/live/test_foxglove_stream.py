@@ -43,6 +43,7 @@ def _handshake(ws: Any) -> dict[str, dict[str, Any]]:
     """serverInfo, then the advertised channels: topic -> channel."""
     first = json.loads(ws.recv(timeout=10))
     assert first["op"] == "serverInfo"
+    assert first["capabilities"] == []  # read-only: no client publishing, services, params
     channels: dict[str, dict[str, Any]] = {}
     while "/tf" not in channels or "/scene" not in channels:
         msg = ws.recv(timeout=10)

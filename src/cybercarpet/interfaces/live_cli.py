@@ -152,9 +152,10 @@ def add_run(subparsers: Any, common: argparse.ArgumentParser) -> None:
                    metavar="PORT",
                    help=f"also stream the log's channels (/tf, /scene and the project's own) "
                         f"live over the Foxglove SDK's WebSocket server on 127.0.0.1:PORT "
-                        f"(default PORT {DEFAULT_FOXGLOVE_PORT}; 0: any free port); "
-                        f"'listening: foxglove ws://HOST:PORT' is printed at start; connect "
-                        f"Foxglove there (docs/logs.md)")
+                        f"(default PORT {DEFAULT_FOXGLOVE_PORT}; 0: any free port), fed by "
+                        f"the log thread, stopped when the loop ends; 'listening: foxglove "
+                        f"ws://HOST:PORT' is printed at start; connect Foxglove there "
+                        f"(docs/logs.md)")
     p.add_argument("--foxglove-bind", default=None, metavar="ADDR",
                    help="address of the Foxglove server (default 127.0.0.1, this machine "
                         "only); another address needs --foxglove-allow")
