@@ -16,7 +16,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
 * ``report DIR`` -- the summary, heat maps and Pareto front of a study's dataset
   (:mod:`.report`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
-* ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
+* ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`);
+* ``view RUN`` -- the operator console's page replaying a run (:mod:`.view`).
 
 Exit status: 0 on success; 2 for bad input (bad option values, unknown or ambiguous
 scenario, malformed path file, unwritable output directory), with one line
@@ -82,6 +83,7 @@ from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
 from cybercarpet.interfaces.sweep import add_sweep
 from cybercarpet.interfaces.tune import add_tune
+from cybercarpet.interfaces.view import add_view
 from cybercarpet.interfaces.report import add_report
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
@@ -770,6 +772,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_report,
     add_run,
     add_replay,
+    add_view,
     add_config,
     add_operator,
 ]

@@ -26,7 +26,9 @@ At the start ``t_k`` of cycle ``k`` (each step a method of :class:`LiveLoop`):
 7. ``_publish_vr``: the virtual-world frame is advanced over ``[t_(k-1), t_k]`` with the
    velocities sent in cycle ``k-1`` (:func:`cybercarpet.model.advance_virtual_frame`), and the
    walker's virtual pose, the platform state and the apparent acceleration (paper 2, Sect. V,
-   with the walker-frame velocity from the controller's ``V_hat``) are published;
+   with the walker-frame velocity from the controller's ``V_hat``) are published; every
+   ``interval_s`` (40 ms) the same and the supervisor's state also go to the operator console
+   (``_publish_console``, :mod:`cybercarpet.console.state`: one UDP datagram, never blocking);
 8. ``_log``: the cycle is written to the MCAP log (on the log thread).
 
 Faults: a :class:`~cybercarpet.control.SingularityError` of the controller, or any exception in
@@ -52,6 +54,7 @@ import numpy as np
 
 from cybercarpet import model as _m
 from cybercarpet.control import registry as _control_registry
+from cybercarpet.console.state import ConsolePublisher, limits_record
 from cybercarpet.control.controllers import (
     Controller,
     Measurement,
@@ -251,6 +254,8 @@ class LiveLoop:
         walker: name of the walk, for the result.
         boundary_m: platform radius, for ``left_platform`` in the metrics.
         on_cycle: instrumentation hook ``(loop, k, t_start)`` called at the end of a cycle.
+        console: the operator console's publisher
+            (:class:`~cybercarpet.console.state.ConsolePublisher`, or None); closed at the end.
 
     While :meth:`run` runs, the objects that exist at its start are frozen out of the garbage
     collector (shorter collection pauses; undone at the end), and the log is written by a
@@ -275,6 +280,7 @@ class LiveLoop:
         walker: str = "live",
         boundary_m: float | None = None,
         on_cycle: Callable[[LiveLoop, int, float], None] | None = None,
+        console: ConsolePublisher | None = None,
     ) -> None:
         dt = controller.dt_s
         if not math.isclose(supervisor.config.dt_s, dt, rel_tol=1e-12):
@@ -295,6 +301,8 @@ class LiveLoop:
         self.boundary_m = (supervisor.config.platform_radius_m if boundary_m is None
                            else float(boundary_m))
         self.on_cycle = on_cycle
+        self.console = console
+        self._console_limits: dict[str, float] | None = None
         self.dt_s = dt
         self.scheduler = FixedRateScheduler(dt, self.clock)
         lim = supervisor.config.limits
@@ -471,6 +479,7 @@ class LiveLoop:
                                      bool(out.tracker_accepted), out.command, ctl,
                                      float(out.velocity_scale < 1.0 or out.accel_scale < 1.0))
         self._publish_vr(now, state, out, derived)
+        self._publish_console(now, state, out, derived)
         self._log(now, sample, out, state, ctl, derived)
         self._last_out = out
         self._auto_start(out, now)
@@ -566,6 +575,37 @@ class LiveLoop:
                         walker_heading_rad=tw, theta_rad=state.theta_rad,
                         v_m_s=out.command.v_m_s, omega_rad_s=out.command.omega_rad_s,
                         acc_xw_m_s2=d.acc_xw, acc_yw_m_s2=d.acc_yw)
+
+    def _publish_console(self, now: float, state: PlatformState, out: SafetyOutput,
+                         d: WorldOutput) -> None:
+        """7b. Every ``console.interval_s``: the frame of :data:`cybercarpet.console.state.
+        FRAME_FIELDS` to the console process (one comparison in the other cycles)."""
+        console = self.console
+        if console is None or not console.due(now):
+            return
+        try:
+            if self._console_limits is None:
+                cfg = self.supervisor.config
+                self._console_limits = limits_record(cfg.limits, self.boundary_m,
+                                                     cfg.safe_radius_m)
+            x, y, tw = self.cycle.evaluated_pose
+            pose = self.cycle.pose
+            counters = out.counters
+            cmd = out.command
+            console.send({
+                "t": now - self._t0, "mode": out.mode.value, "stop_reason": out.stop_reason,
+                "fault": self.faults[-1] if self.faults else "",
+                "x": x, "y": y, "heading": tw, "theta": state.theta_rad,
+                "v_cmd": cmd.v_m_s, "omega_cmd": cmd.omega_rad_s,
+                "v": state.v_m_s, "omega": state.omega_rad_s,
+                "vx": d.virtual_x_m, "vy": d.virtual_y_m, "vheading": d.virtual_heading_rad,
+                "R": math.hypot(x, y), "acc": math.hypot(d.acc_xw, d.acc_yw),
+                "age": now - pose.taken_s if pose is not None else _NAN,
+                "rejected": sum(v for k, v in counters.items() if k.startswith("rejected")),
+                "overruns": self.scheduler.overruns, "limits": self._console_limits,
+            })
+        except Exception:  # noqa: BLE001 - the console is best effort, never a fault
+            console.stats["encode_error"] += 1
 
     def _log(self, now: float, sample: TrackerSample | None, out: SafetyOutput,
              state: PlatformState, ctl: ControlOutput, d: WorldOutput) -> None:
@@ -763,7 +803,7 @@ class LiveLoop:
             except Exception as exc:  # noqa: BLE001
                 self.log_failed = True
                 self.log_summary = f"closing the log failed: {exc!r}"
-        for closer in (self.tracker, self.vr, self.operator):
+        for closer in (self.tracker, self.vr, self.operator, self.console):
             if closer is not None:
                 try:
                     closer.close()
