@@ -36,6 +36,7 @@ import os
 import socket
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -168,7 +169,8 @@ class ConsoleServer:
         if self.http_socket is None:
             self.bind()
         config = uvicorn.Config(self.app, log_level="warning", lifespan="off",
-                                ws_max_size=1 << 16, access_log=False)
+                                ws_max_size=1 << 16, access_log=False,
+                                timeout_graceful_shutdown=2)
         self._server = uvicorn.Server(config)
         assert self.http_socket is not None
         asyncio.run(self._serve(self._server, self.http_socket))
@@ -405,6 +407,8 @@ def _watch_stdin(server: ConsoleServer) -> None:
     except (OSError, ValueError):
         pass
     server.stop()
+    time.sleep(5.0)  # the graceful shutdown takes at most 2 s; past 5 s, end regardless
+    os._exit(0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -423,6 +427,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--bind", default="127.0.0.1")
     p.add_argument("--allow", action="append", default=None)
     args = p.parse_args(argv)
+    try:  # the console yields the processor to the loop beside it (best effort)
+        os.nice(10)
+    except (AttributeError, OSError):
+        pass
     key = os.environ.get(KEY_ENV)
     try:
         settings = ConsoleSettings(host=args.bind, port=args.port,

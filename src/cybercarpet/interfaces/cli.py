@@ -81,10 +81,10 @@ from cybercarpet.interfaces.common import (  # noqa: F401 - re-exported (optimiz
 from cybercarpet.interfaces.live_cli import add_config, add_replay, add_run
 from cybercarpet.interfaces.operator_cli import add_operator
 from cybercarpet.interfaces.optimize import add_optimize
+from cybercarpet.interfaces.report import add_report
 from cybercarpet.interfaces.sweep import add_sweep
 from cybercarpet.interfaces.tune import add_tune
 from cybercarpet.interfaces.view import add_view
-from cybercarpet.interfaces.report import add_report
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,

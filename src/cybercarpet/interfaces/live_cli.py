@@ -31,6 +31,8 @@ UsageError = _cli.UsageError
 _one_line = _cli._one_line
 
 DEFAULT_OPERATOR_PORT = 5560
+#: TCP port of the console page when ``--console`` is given without one.
+DEFAULT_CONSOLE_PORT = 8765
 
 #: Keys ``run --json`` prints after those of ``simulate --json`` (which are present only when
 #: the controller ran).
@@ -135,6 +137,18 @@ def add_run(subparsers: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--operator-port", type=int, default=DEFAULT_OPERATOR_PORT, metavar="PORT",
                    help=f"UDP port of the operator socket on 127.0.0.1 (default: "
                         f"{DEFAULT_OPERATOR_PORT}; 0: any free port, printed at start)")
+    p.add_argument("--console", type=int, nargs="?", const=DEFAULT_CONSOLE_PORT, default=None,
+                   metavar="PORT",
+                   help=f"serve the operator console in the browser (docs/console.md) on "
+                        f"http://127.0.0.1:PORT/ (default {DEFAULT_CONSOLE_PORT}; 0: a free "
+                        f"port), from a process beside the loop; its address is printed at "
+                        f"start, with ?token=KEY when the key was generated")
+    p.add_argument("--console-bind", default=None, metavar="ADDR",
+                   help="address the console listens on (default 127.0.0.1: this machine "
+                        "only); another address needs --console-allow")
+    p.add_argument("--console-allow", action="append", default=None, metavar="NET",
+                   help="client address or network the console serves with a non-loopback "
+                        "--console-bind (repeatable, e.g. 192.168.1.0/24)")
     p.add_argument("--keyboard", action="store_true",
                    help="steer the simulated walker from the keyboard instead of the "
                         "[sim] scenario: up/down (or w/s) walk faster/slower, left/right "
@@ -354,6 +368,11 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         validate_port("--operator-port", args.operator_port, allow_zero=True)
     except ValueError as e:
         raise UsageError(_one_line(e)) from None
+    console_host = "127.0.0.1" if args.console_bind is None else args.console_bind
+    if args.console is None and (args.console_bind is not None or args.console_allow):
+        raise UsageError("--console-bind and --console-allow need --console")
+    if args.console is not None:
+        _check_console_options(args.console, console_host, args.console_allow)
     from cybercarpet.live.config import resolve_log_path
 
     option = "--log" if args.log is not None else f"{cfg.source}: log.path"
@@ -416,13 +435,35 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     if key.origin == "generated":  # before the listening lines: ready means the key is known
         ui.err.write(f"{_cli.PROG} run: operator key (for arm/start/quit; set {KEY_ENV} or "
                      f"[operator] key_file to choose one): {key.text}\n")
+    console = publisher = None
+    if args.console is not None:
+        from cybercarpet.console.launcher import ConsoleStartError, start_console
+        from cybercarpet.console.state import ConsolePublisher
+
+        try:
+            console = start_console(operator.address[1], key.secret.decode("utf-8"),
+                                    port=args.console, host=console_host,
+                                    allowed=args.console_allow)
+            publisher = ConsolePublisher(console.state_port)
+        except (ConsoleStartError, OSError, ValueError) as e:
+            if console is not None:
+                console.stop()
+            for thing in reversed(opened):
+                thing.close()
+            _discard_log(log_path)
+            raise UsageError(f"--console {args.console}: cannot start the console on "
+                             f"{console_host}:{args.console}: {_one_line(e)}") from None
+        link = console.url(key.text if key.origin == "generated" else None)
+        extra = "" if key.origin == "generated" else (
+            " (add ?token=<the operator key> to arm and start from the page)")
+        print(f"{_cli.PROG} run: console {link}{extra}", file=ui.err, flush=True)
     _print_listening(ui, tracker, operator, vr)
     if args.keyboard:
         walker_name = "keyboard"
     status = None if ui.quiet else ui.warn
     loop = LiveLoop(controller, SafetySupervisor(safety), tracker, platform, vr=vr, log=log,
                     operator=operator, status=status, walker=walker_name,
-                    boundary_m=cfg.platform.radius_m)
+                    boundary_m=cfg.platform.radius_m, console=publisher)
     keyboard = None
     if args.keyboard:
         from cybercarpet.live.keyboard import KeyboardWalker
@@ -459,9 +500,26 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
     finally:
         if keyboard is not None:
             keyboard.close()
+        if console is not None:  # the console ends with the loop
+            console.stop()
         for s, h in previous.items():
             signal.signal(s, h)
     return _report_run(result, log_path, cfg.controller.law, args, ui)
+
+
+def _check_console_options(port: int, host: str, allowed: list[str] | None) -> None:
+    """``--console PORT``, ``--console-bind``, ``--console-allow``: the port is a TCP port (0:
+    a free one); a non-loopback address needs the allowed clients, the rule of the tracker's
+    sockets (:func:`cybercarpet.live.tracker.base.check_allowed_senders`)."""
+    from cybercarpet.live.tracker.base import check_allowed_senders, validate_port
+
+    try:
+        validate_port("--console", port, allow_zero=True)
+        check_allowed_senders("--console-allow", tuple(allowed) if allowed else None, host)
+    except ValueError as e:
+        msg = _one_line(e).replace("tracker's address(es)", "console's clients").replace(
+            "when host is", "when --console-bind is")
+        raise UsageError(msg) from None
 
 
 def describe_platform(cfg: Any) -> str:

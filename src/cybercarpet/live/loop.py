@@ -53,8 +53,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cybercarpet import model as _m
-from cybercarpet.control import registry as _control_registry
 from cybercarpet.console.state import ConsolePublisher, limits_record
+from cybercarpet.control import registry as _control_registry
 from cybercarpet.control.controllers import (
     Controller,
     Measurement,

@@ -149,6 +149,8 @@ function drawTop(f, trail) {
           "#742a2a", 3);
     cv.dataset.walkerX = f.x.toFixed(4);
     cv.dataset.walkerY = f.y.toFixed(4);
+    cv.dataset.walkerHeading = h.toFixed(4);
+    cv.dataset.scalePxM = s.toFixed(3);
   }
   cv.dataset.t = num(f.t, 3);
   // scale bar and axes note
