@@ -324,7 +324,7 @@ async function replay() {
   $("kind").textContent = "replay: " + data.title;
   const t0 = frames.length ? frames[0].t : 0, t1 = frames.length ? frames[frames.length - 1].t : 0;
   const scrub = $("scrub");
-  scrub.min = t0; scrub.max = t1; scrub.step = Math.max(0.001, (t1 - t0) / 5000);
+  scrub.min = t0; scrub.max = t1; scrub.step = "any";
   $("duration").textContent = num(t1, 2);
   let playing = false, cursor = t0, wall = null;
   const index = (t) => {            // last frame at or before t (binary search)
