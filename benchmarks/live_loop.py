@@ -29,6 +29,12 @@ Figures per rate:
   effect, from the packet's arrival; it includes the wait for the next cycle's poll and the
   one cycle during which the supervisor judges a sample before the controller uses it.
 
+With ``--console``, each rate also runs the same rig with the operator console open: the
+loop sends its frames to a real console process (``cybercarpet.console``, as ``run --console``
+starts it) and a real page reads them -- a headless Chromium showing the console when
+``/usr/bin/chromium`` and Playwright are there, else a WebSocket client reading the pushes --
+so the jitter with a console open is reported against none, in the same run.
+
 With ``--laws``, each law runs the same rig in turn at each rate (the MPC with its solver on a
 thread beside the cycle, as ``cybercarpet run`` starts it): the jitter of the MPC's loop
 against the smooth law's, in the same run, against the same empty-cycle baseline.
@@ -125,8 +131,68 @@ def bare_step_time(rate_hz: float, law: str = "smooth", n: int = 20_000) -> dict
     return {"p50": _pct(times, 50), "p99": _pct(times, 99)}
 
 
-def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth") -> dict[str, Any]:
-    """The loop on the end-to-end rig for ``seconds`` at ``rate_hz``."""
+class ConsoleViewer:
+    """A console process and a page reading it, for the run with a console open."""
+
+    def __init__(self) -> None:
+        import threading
+
+        from cybercarpet.console.launcher import start_console
+
+        # no operator socket in the rig: the discard port (no command is sent)
+        self.console = start_console(9, "benchmark-key-0123456789")
+        self.received = 0
+        self.kind = ""
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._view, daemon=True, name="bench-viewer")
+        self._thread.start()
+        self._ready.wait(30)
+
+    def _view(self) -> None:
+        url = self.console.url()
+        try:
+            from playwright.sync_api import sync_playwright
+
+            if not os.path.exists("/usr/bin/chromium"):
+                raise ImportError
+        except ImportError:
+            from websockets.sync.client import connect
+
+            self.kind = "websocket client"
+            with connect(url.replace("http://", "ws://") + "ws") as ws:
+                self._ready.set()
+                while not self._stop.is_set():
+                    try:
+                        ws.recv(timeout=0.05)
+                        self.received += 1
+                    except TimeoutError:
+                        pass
+            return
+        self.kind = "headless chromium"
+        args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                "--no-first-run", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync"]
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=args)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(url)
+            self._ready.set()
+            while not self._stop.is_set():
+                page.wait_for_timeout(200)
+            self.received = int(page.evaluate("window.cc.frames.length"))
+            browser.close()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(30)
+        self.console.stop()
+
+
+def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
+            console: bool = False) -> dict[str, Any]:
+    """The loop on the end-to-end rig for ``seconds`` at ``rate_hz`` (``console``: with the
+    operator console open, :class:`ConsoleViewer`)."""
     from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
@@ -158,21 +224,32 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth") -
         log = LogWriter(Path(tmp) / "bench.mcap", metadata=log_metadata(
             cfg.controller, controller, cfg.platform.radius_m, walker.name, "benchmark"))
         vr = VrPublisher(VrOutConfig(json_port=9))  # discard port: nothing listens
+        viewer = publisher = None
+        if console:
+            from cybercarpet.console.state import ConsolePublisher
+
+            viewer = ConsoleViewer()
+            publisher = ConsolePublisher(viewer.console.state_port)
         loop = LiveLoop(controller, SafetySupervisor(safety), tracker,
                         Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name,
-                        on_cycle=emulator.begin_walk_when_running)
+                        on_cycle=emulator.begin_walk_when_running, console=publisher)
         loop.warm_up()
         emulator.start()
         try:
             result = loop.run(seconds)
         finally:
             emulator.stop()
+            if viewer is not None:
+                viewer.close()
         log_size = (Path(tmp) / "bench.mcap").stat().st_size
     if emulator.error is not None:
         raise RuntimeError(f"tracker emulator failed: {emulator.error!r}")
     late = result.lateness_s
     return {
-        "law": law,
+        "law": law + (" + console" if console else ""),
+        "console": None if viewer is None else {
+            "viewer": viewer.kind, "frames_sent": publisher.stats["sent"],  # type: ignore[union-attr]
+            "frames_received": viewer.received},
         "rate_hz": rate_hz,
         "seconds": seconds,
         "cycles": result.cycles,
@@ -252,8 +329,12 @@ def report(results: list[dict[str, Any]]) -> str:
             f"period {1e6 / r['rate_hz']:.0f} us)",
             f"  log: {r['log_bytes'] / 1e6:.1f} MB, writer backlog max {r['log_backlog_max']} "
             f"records",
-            "",
         ]
+        if r.get("console"):
+            c = r["console"]
+            lines.append(f"  console open ({c['viewer']}): {c['frames_sent']} frames sent, "
+                         f"{c['frames_received']} read by the page")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -268,6 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--laws", nargs="+", default=["smooth"],
                    help="[controller] laws to run, one after the other at each rate, e.g. "
                         "'smooth mpc' for the MPC's jitter against the smooth law's (smooth)")
+    p.add_argument("--console", action="store_true",
+                   help="also run each law with the operator console open (a page reading it)"
+                        ": the jitter against the run without, in the same run")
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = p.parse_args(argv)
     if not (args.seconds > 0):
@@ -280,12 +364,16 @@ def main(argv: list[str] | None = None) -> int:
         bare_sup = bare_supervisor_time(rate)
         for j, law in enumerate(args.laws):
             bare = bare_step_time(rate, law)
-            print(f"{rate:g} Hz: {law} loop on the rig {args.seconds:g} s ...", file=sys.stderr)
-            r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}", law)
-            r["baseline_jitter_s"] = baseline
-            r["bare_step_s"] = bare
-            r["bare_supervisor_s"] = bare_sup
-            results.append(r)
+            for console in (False, True) if args.console else (False,):
+                what = " with the console open" if console else ""
+                print(f"{rate:g} Hz: {law} loop on the rig{what} {args.seconds:g} s ...",
+                      file=sys.stderr)
+                r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}-{int(console)}",
+                            law, console)
+                r["baseline_jitter_s"] = baseline
+                r["bare_step_s"] = bare
+                r["bare_supervisor_s"] = bare_sup
+                results.append(r)
     text = report(results)
     print(text)
     if args.json is not None:

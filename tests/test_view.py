@@ -11,9 +11,10 @@ import sys
 import threading
 from pathlib import Path
 
-from cybercarpet.interfaces.cli import main
 from live.browser import FIGURES, chromium, open_page, skip_without_browser
 from live.process import environment
+
+from cybercarpet.interfaces.cli import main
 
 
 def _csv_row_at(path: Path, t_s: float) -> dict[str, float]:
