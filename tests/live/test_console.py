@@ -22,7 +22,7 @@ from cybercarpet.console.state import ConsolePublisher
 from cybercarpet.live.log import read_log
 
 from .browser import FIGURES, chromium, open_page
-from .process import TEST_KEY, LiveProcess, live_process, write_config
+from .process import TEST_KEY, LiveProcess, live_process, run_process, write_config
 
 
 def test_the_publisher_never_blocks_or_raises_when_no_console_listens() -> None:
@@ -234,3 +234,13 @@ def test_the_console_process_ends_with_the_loop(console_run: tuple[LiveProcess, 
         assert time.monotonic() < deadline, "the console still serves after the loop ended"
         time.sleep(0.1)
     assert Path(proc.log_path).is_file()
+
+
+def test_a_wider_console_bind_needs_the_allowed_clients(tmp_path: Path) -> None:
+    # the tracker's rule: a non-loopback address without a list of clients is refused at
+    # start, before anything opens (exit status 2, one line naming the options)
+    done = run_process(None, tmp_path, "--console", "0", "--console-bind", "0.0.0.0",
+                       "--duration", "0.1")
+    assert done.returncode == 2
+    assert "--console-allow must list the console's clients" in done.stderr, done.stderr
+    assert done.log_path is not None and not done.log_path.exists()
