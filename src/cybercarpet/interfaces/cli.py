@@ -18,7 +18,8 @@ subcommand is a function ``add_NAME(subparsers, common)`` that creates its parse
 * ``animate RUN_DIR|LOG.mcap --out FILE.gif|.mp4`` -- a run's top view and virtual world
   as an animation (:mod:`.animate`);
 * ``list`` -- the scenarios and the control laws with their equation numbers;
-* ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`).
+* ``run`` and ``replay LOG`` -- the live loop and its log (:mod:`.live_cli`);
+* ``view RUN`` -- the operator console's page replaying a run (:mod:`.view`).
 
 Exit status: 0 on success; 2 for bad input (bad option values, unknown or ambiguous
 scenario, malformed path file, unwritable output directory), with one line
@@ -86,6 +87,7 @@ from cybercarpet.interfaces.optimize import add_optimize
 from cybercarpet.interfaces.report import add_report
 from cybercarpet.interfaces.sweep import add_sweep
 from cybercarpet.interfaces.tune import add_tune
+from cybercarpet.interfaces.view import add_view
 from cybercarpet.plant.profiles import (  # numba-free: the platform profiles
     IDEAL,
     PROFILES,
@@ -774,6 +776,7 @@ SUBCOMMANDS: list[Callable[[Any, argparse.ArgumentParser], None]] = [
     add_animate,
     add_run,
     add_replay,
+    add_view,
     add_config,
     add_operator,
 ]
