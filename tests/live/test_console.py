@@ -242,5 +242,6 @@ def test_a_wider_console_bind_needs_the_allowed_clients(tmp_path: Path) -> None:
     done = run_process(None, tmp_path, "--console", "0", "--console-bind", "0.0.0.0",
                        "--duration", "0.1")
     assert done.returncode == 2
-    assert "--console-allow must list the console's clients" in done.stderr, done.stderr
+    assert ("--console-bind '0.0.0.0' is not loopback: give the addresses allowed to connect "
+            "with --console-allow") in done.stderr, done.stderr
     assert done.log_path is not None and not done.log_path.exists()

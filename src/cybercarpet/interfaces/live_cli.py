@@ -397,7 +397,7 @@ def _run(args: argparse.Namespace, ui: _cli.UI) -> int:
         raise UsageError(f"--foxglove-rate must be >= 0 (0: every cycle), got "
                          f"{args.foxglove_rate:g}")
     if args.foxglove is not None:
-        from cybercarpet.live.foxglove_stream import check_allowed_clients
+        from cybercarpet.live.tracker.base import check_allowed_clients
 
         try:
             validate_port("--foxglove", args.foxglove, allow_zero=True)
@@ -573,15 +573,14 @@ def _check_console_options(port: int, host: str, allowed: list[str] | None) -> N
     """``--console PORT``, ``--console-bind``, ``--console-allow``: the port is a TCP port (0:
     a free one); a non-loopback address needs the allowed clients, the rule of the tracker's
     sockets (:func:`cybercarpet.live.tracker.base.check_allowed_senders`)."""
-    from cybercarpet.live.tracker.base import check_allowed_senders, validate_port
+    from cybercarpet.live.tracker.base import check_allowed_clients, validate_port
 
     try:
         validate_port("--console", port, allow_zero=True)
-        check_allowed_senders("--console-allow", tuple(allowed) if allowed else None, host)
+        check_allowed_clients(host, allowed, option="--console-allow",
+                              bind_option="--console-bind")
     except ValueError as e:
-        msg = _one_line(e).replace("tracker's address(es)", "console's clients").replace(
-            "when host is", "when --console-bind is")
-        raise UsageError(msg) from None
+        raise UsageError(_one_line(e)) from None
 
 
 def describe_platform(cfg: Any) -> str:

@@ -39,7 +39,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 __all__ = ["DEFAULT_FOXGLOVE_PORT", "DEFAULT_STREAM_RATE_HZ", "EVERY_MESSAGE", "FoxgloveStream",
-           "check_allowed_clients"]
+           ]
 
 #: Foxglove's usual WebSocket port (the app's default for "Foxglove WebSocket").
 DEFAULT_FOXGLOVE_PORT = 8765
@@ -77,6 +77,8 @@ class FoxgloveStream:
         if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz >= 0):
             raise ValueError(f"rate_hz must be a finite number >= 0 (0: every message), "
                              f"got {rate_hz!r}")
+        from cybercarpet.live.tracker.base import check_allowed_clients
+
         networks = check_allowed_clients(host, allowed)
         #: topic -> least log-time step between two streamed messages, ns
         self._step_ns = {t: round(1e9 / rate_hz) for t in channels
@@ -149,26 +151,6 @@ class FoxgloveStream:
         for channel in self._channels.values():
             channel.close()
         self._server.stop()
-
-
-def check_allowed_clients(host: str, allowed: Sequence[str] | None, *,
-                          option: str = "allowed", bind_option: str = "host"
-                          ) -> tuple[str, ...] | None:
-    """The tracker's rule (:func:`cybercarpet.live.tracker.base.check_allowed_senders`) for
-    the stream's clients: None (loopback only) needs a loopback ``host``; otherwise a
-    non-empty list of IPv4 addresses or networks.  ``option``/``bind_option`` name the inputs
-    in the error (ValueError)."""
-    from cybercarpet.live.tracker.base import check_allowed_senders, validate_host
-
-    validate_host(bind_option, host)
-    if allowed is None:
-        try:
-            return check_allowed_senders(option, None, host)
-        except ValueError:
-            raise ValueError(
-                f"{bind_option} {host!r} is not loopback: give the addresses allowed to "
-                f"connect with {option} (e.g. 192.168.1.20 or 192.168.1.0/24)") from None
-    return check_allowed_senders(option, tuple(allowed), host)
 
 
 class _Relay:

@@ -354,6 +354,24 @@ def check_allowed_senders(
 STAMP_WINDOW_NONE = " (do not use the source's time stamps)"
 
 
+def check_allowed_clients(host: str, allowed: Sequence[str] | None, *,
+                          option: str = "allowed", bind_option: str = "host"
+                          ) -> tuple[str, ...] | None:
+    """The tracker's rule (:func:`check_allowed_senders`) for the clients of a server this
+    process offers on ``host`` (the console, the Foxglove stream): None (loopback only) needs a
+    loopback ``host``; otherwise a non-empty list of IPv4 addresses or networks.
+    ``option``/``bind_option`` name the inputs in the error (ValueError)."""
+    validate_host(bind_option, host)
+    if allowed is None:
+        try:
+            return check_allowed_senders(option, None, host)
+        except ValueError:
+            raise ValueError(
+                f"{bind_option} {host!r} is not loopback: give the addresses allowed to "
+                f"connect with {option} (e.g. 192.168.1.20 or 192.168.1.0/24)") from None
+    return check_allowed_senders(option, tuple(allowed), host)
+
+
 def check_seconds(field: str, value: object, hi: float | None = None, *,
                   none: str | None = None) -> None:
     """Raise ValueError unless ``value`` is a number of seconds in ``(0, hi]`` (``hi`` None:
