@@ -102,10 +102,9 @@ def _walk(state, a, eta, u, omega_w, h, n):
     s = state.copy()
     trig = np.empty(6)
     _set_trig(s, trig)
-    buf = [np.empty(m.N_STATE) for _ in range(5)]
     out = [s.copy()]
     for k in range(n):
-        _rk4(seg, 0, k * h, h, s, trig, a, eta, np.empty(5), *buf)
+        _rk4(seg, 0, k * h, h, s, trig, a, eta)
         out.append(s.copy())
     return np.array(out)
 

@@ -61,17 +61,27 @@ def derivative(s, a, eta, vwx, vwy, omega_w, ds):
 def derivative_cs(s, cth, sth, a, eta, vwx, vwy, omega_w, ds):
     """:func:`derivative` given ``cos(theta)`` and ``sin(theta)`` (the simulator computes
     them once per step, see :func:`rotate_cs`)."""
+    (ds[X], ds[Y], ds[THETA], ds[THETA_W], ds[OX], ds[OY], ds[PHI], ds[V],
+     ds[OMEGA]) = derivative_values(s, cth, sth, a, eta, vwx, vwy, omega_w)  # fmt: skip
+
+
+@kernel
+def derivative_values(s, cth, sth, a, eta, vwx, vwy, omega_w):
+    """:func:`derivative_cs` as a tuple in the state's layout; ``s`` is an array or a tuple
+    (the simulator's integrator keeps its stages in registers)."""
     v = s[V]
     w = s[OMEGA]
-    ds[X] = -v * cth + s[Y] * w + vwx
-    ds[Y] = -v * sth - s[X] * w + vwy
-    ds[THETA] = w
-    ds[THETA_W] = -w + omega_w
-    ds[OX] = -v * cth + s[OY] * w
-    ds[OY] = -v * sth - s[OX] * w
-    ds[PHI] = -w
-    ds[V] = a
-    ds[OMEGA] = eta
+    return (
+        -v * cth + s[Y] * w + vwx,
+        -v * sth - s[X] * w + vwy,
+        w,
+        -w + omega_w,
+        -v * cth + s[OY] * w,
+        -v * sth - s[OX] * w,
+        -w,
+        a,
+        eta,
+    )
 
 
 @kernel
@@ -140,15 +150,26 @@ def apparent_acceleration(x, y, theta, theta_w, omega, a, eta, u_fwd, u_lat, out
 @kernel
 def apparent_acceleration_cs(x, y, cth, sth, cw, sw, omega, a, eta, u_fwd, u_lat, out):
     """:func:`apparent_acceleration` given the cosines and sines of theta and theta_w."""
+    out[0], out[1], out[2], out[3], out[4], out[5] = apparent_acceleration_values(
+        x, y, cth, sth, cw, sw, omega, a, eta, u_fwd, u_lat
+    )
+
+
+@kernel
+def apparent_acceleration_values(x, y, cth, sth, cw, sw, omega, a, eta, u_fwd, u_lat):
+    """:func:`apparent_acceleration_cs` as the tuple ``(in_x, in_y, cen_x, cen_y, cor_x,
+    cor_y)``."""
     ix = a * cth - eta * y
     iy = a * sth + eta * x
-    out[0] = cw * ix + sw * iy
-    out[1] = -sw * ix + cw * iy
     w2 = omega * omega
-    out[2] = w2 * (cw * x + sw * y)
-    out[3] = w2 * (-sw * x + cw * y)
-    out[4] = -2.0 * omega * u_lat
-    out[5] = 2.0 * omega * u_fwd
+    return (
+        cw * ix + sw * iy,
+        -sw * ix + cw * iy,
+        w2 * (cw * x + sw * y),
+        w2 * (-sw * x + cw * y),
+        -2.0 * omega * u_lat,
+        2.0 * omega * u_fwd,
+    )
 
 
 @kernel

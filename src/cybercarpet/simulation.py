@@ -49,8 +49,7 @@ from cybercarpet.walker import (
     T0,
     Walker,
     absolute_velocity_cs,
-    intention_at,
-    intention_of,
+    intention_values,
     segment_at,
 )
 
@@ -79,16 +78,32 @@ STATUS_RAN, STATUS_SINGULAR, STATUS_DIVERGED = 0.0, 1.0, 2.0
 
 
 @kernel
-def _stage(seg, i_seg, t, s, s0, trig, a, eta, intent, ds):
-    """Evaluate the plant's right-hand side at stage state ``s`` (time ``t``, walker segment
-    ``i_seg``), with the trigonometric functions rotated from those of the step's start
-    state ``s0``."""
-    intention_of(seg, i_seg, t, intent)
-    cth, sth = _m.rotate_cs(trig[0], trig[1], s[_m.THETA] - s0[_m.THETA])
-    cw, sw = _m.rotate_cs(trig[2], trig[3], s[_m.THETA_W] - s0[_m.THETA_W])
-    cp, sp = _m.rotate_cs(trig[4], trig[5], s[_m.PHI] - s0[_m.PHI])
+def _stage(seg, i_seg, t, q, a, eta, cth, sth, cw, sw, cp, sp):
+    """The plant's right-hand side at stage state ``q`` (a tuple in the layout of
+    :mod:`cybercarpet.model`; time ``t``, walker segment ``i_seg``), given the cosines and
+    sines of its theta, theta_w and phi."""
+    intent = intention_values(seg, i_seg, t)
     vwx, vwy = absolute_velocity_cs(intent, cw, sw, cp, sp)
-    _m.derivative_cs(s, cth, sth, a, eta, vwx, vwy, intent[2], ds)
+    return _m.derivative_values(q, cth, sth, a, eta, vwx, vwy, intent[2])
+
+
+@kernel
+def _rotated_stage(seg, i_seg, t, q, s, tr, a, eta):
+    """:func:`_stage` at ``q``, with the cosines and sines rotated from those of the step's
+    start state ``s`` (``tr``: cos/sin of its theta, theta_w, phi) by the increments."""
+    cth, sth = _m.rotate_cs(tr[0], tr[1], q[_m.THETA] - s[_m.THETA])
+    cw, sw = _m.rotate_cs(tr[2], tr[3], q[_m.THETA_W] - s[_m.THETA_W])
+    cp, sp = _m.rotate_cs(tr[4], tr[5], q[_m.PHI] - s[_m.PHI])
+    return _stage(seg, i_seg, t, q, a, eta, cth, sth, cw, sw, cp, sp)
+
+
+@kernel
+def _axpy(s, c, k):
+    """``s + c k`` for two 9-tuples (an RK4 stage state)."""
+    return (
+        s[0] + c * k[0], s[1] + c * k[1], s[2] + c * k[2], s[3] + c * k[3], s[4] + c * k[4],
+        s[5] + c * k[5], s[6] + c * k[6], s[7] + c * k[7], s[8] + c * k[8],
+    )  # fmt: skip
 
 
 @kernel
@@ -103,41 +118,51 @@ def _set_trig(s, trig):
 
 
 @kernel
-def _rk4(seg, i_seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp):
+def _rk4(seg, i_seg, t, h, s, trig, a, eta):
     """One classical Runge-Kutta step of the held-input plant from ``t`` to ``t + h``, within
     walker segment ``i_seg``; ``trig`` holds the cosines and sines of ``s`` on entry and is
-    updated on exit."""
-    n = s.shape[0]
-    _stage(seg, i_seg, t, s, s, trig, a, eta, intent, k1)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k1[i]
-    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k2)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k2[i]
-    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k3)
-    for i in range(n):
-        tmp[i] = s[i] + h * k3[i]
-    _stage(seg, i_seg, t + h, tmp, s, trig, a, eta, intent, k4)
-    for i in range(n):
-        s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    updated on exit.
+
+    The stages live in tuples, i.e. in registers: written through arrays, every store of a
+    stage would force the compiler to reload the others (it cannot tell the arrays apart),
+    which cost a third of the batch's time."""
+    s0 = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
+    tr = (trig[0], trig[1], trig[2], trig[3], trig[4], trig[5])
+    hh = 0.5 * h
+    # stage 1 at s itself: its cosines and sines are tr (a rotation by 0 is the identity)
+    k1 = _stage(seg, i_seg, t, s0, a, eta, tr[0], tr[1], tr[2], tr[3], tr[4], tr[5])
+    k2 = _rotated_stage(seg, i_seg, t + hh, _axpy(s0, hh, k1), s0, tr, a, eta)
+    k3 = _rotated_stage(seg, i_seg, t + hh, _axpy(s0, hh, k2), s0, tr, a, eta)
+    k4 = _rotated_stage(seg, i_seg, t + h, _axpy(s0, h, k3), s0, tr, a, eta)
+    d = _increment(h / 6.0, k1, k2, k3, k4)
+    (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8]) = (
+        s0[0] + d[0], s0[1] + d[1], s0[2] + d[2], s0[3] + d[3], s0[4] + d[4], s0[5] + d[5],
+        s0[6] + d[6], s0[7] + d[7], s0[8] + d[8],
+    )  # fmt: skip
     # rotate the cosines and sines by the step's increments (exact series, see rotate_cs)
-    trig[0], trig[1] = _m.rotate_cs(
-        trig[0],
-        trig[1],
-        h / 6.0 * (k1[_m.THETA] + 2.0 * k2[_m.THETA] + 2.0 * k3[_m.THETA] + k4[_m.THETA]),
-    )
-    trig[2], trig[3] = _m.rotate_cs(
-        trig[2],
-        trig[3],
-        h / 6.0 * (k1[_m.THETA_W] + 2.0 * k2[_m.THETA_W] + 2.0 * k3[_m.THETA_W] + k4[_m.THETA_W]),
-    )
-    trig[4], trig[5] = _m.rotate_cs(
-        trig[4], trig[5], h / 6.0 * (k1[_m.PHI] + 2.0 * k2[_m.PHI] + 2.0 * k3[_m.PHI] + k4[_m.PHI])
+    trig[0], trig[1] = _m.rotate_cs(tr[0], tr[1], d[_m.THETA])
+    trig[2], trig[3] = _m.rotate_cs(tr[2], tr[3], d[_m.THETA_W])
+    trig[4], trig[5] = _m.rotate_cs(tr[4], tr[5], d[_m.PHI])
+
+
+@kernel
+def _increment(h6, k1, k2, k3, k4):
+    """The RK4 increment ``h / 6 (k1 + 2 k2 + 2 k3 + k4)`` of 9-tuples (``h6 = h / 6``)."""
+    return (
+        h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+        h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+        h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+        h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+        h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+        h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+        h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+        h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+        h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
     )
 
 
 @kernel
-def _integrate(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
+def _integrate(seg, t0, t1, s, trig, a, eta, hint):
     """Integrate from ``t0`` to ``t1`` with one RK4 step, split at any walker-segment
     boundary inside the interval (the intention is smooth within a segment, so every
     piece keeps RK4's fourth order).  Returns the segment hint for the next call."""
@@ -148,15 +173,15 @@ def _integrate(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
         hint = segment_at(seg, t + eps, hint)
         t_next = seg[hint + 1, T0] if hint + 1 < n else math.inf
         if t_next < t1 - eps:
-            _rk4(seg, hint, t, t_next - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            _rk4(seg, hint, t, t_next - t, s, trig, a, eta)
             t = t_next
         else:
-            _rk4(seg, hint, t, t1 - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            _rk4(seg, hint, t, t1 - t, s, trig, a, eta)
             return hint
 
 
 @kernel
-def _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics, rec, sel, row, v_sp,
+def _observe(k, t, s, trig, seg, hint, a, eta, out, metrics, rec, sel, row, v_sp,
              w_sp, limited, x_meas, y_meas):  # fmt: skip
     """What sample ``k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
     t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper 2, Sect.
@@ -164,14 +189,15 @@ def _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics, rec, s
     into :data:`CHANNELS`; ``row`` is scratch of ``N_CHANNELS``).  Returns ``(hint,
     finite)``: ``finite`` is False (nothing recorded) when the state, the command or what the
     walker feels stopped being finite."""
-    hint = intention_at(seg, t, intent, hint)
+    hint = segment_at(seg, t, hint)
+    intent = intention_values(seg, hint, t)
     cw = trig[2]
     sw = trig[3]
     vwx, vwy = absolute_velocity_cs(intent, cw, sw, trig[4], trig[5])
     u_fwd = cw * vwx + sw * vwy
     u_lat = -sw * vwx + cw * vwy
-    _m.apparent_acceleration_cs(
-        s[_m.X], s[_m.Y], trig[0], trig[1], cw, sw, s[_m.OMEGA], a, eta, u_fwd, u_lat, app
+    app = _m.apparent_acceleration_values(
+        s[_m.X], s[_m.Y], trig[0], trig[1], cw, sw, s[_m.OMEGA], a, eta, u_fwd, u_lat
     )
     acc_x = app[0] + app[2] + app[4]
     acc_y = app[1] + app[3] + app[5]
@@ -219,8 +245,7 @@ def _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics, rec, s
         row[23] = vy
         row[24] = vh
         row[25] = out[_k.O_DZ]
-        for i in range(6):
-            row[26 + i] = app[i]
+        row[26], row[27], row[28], row[29], row[30], row[31] = app
         row[32] = acc_x
         row[33] = acc_y
         row[34] = s[_m.OX]
@@ -261,14 +286,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
     nbuf = delay + 1  # ring of the last delay + 1 measurements (sampling rule, step 2)
     mbuf = np.empty((nbuf, _k.N_MEAS))
     out = np.empty(_k.N_OUT)
-    intent = np.empty(5)
-    app = np.empty(6)
     row = np.empty(N_CHANNELS)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     compiled = given.shape[0] != _k.N_OUT
     if not compiled:
         out = given
@@ -318,7 +336,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         else:
             xm = math.nan  # none yet, or (stepped from Python) filled in by the caller
             ym = math.nan
-        hint, finite = _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics,
+        hint, finite = _observe(k, t, s, trig, seg, hint, a, eta, out, metrics,
                                 rec, sel, row, v_sp, w_sp, 0.0, xm, ym)  # fmt: skip
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
@@ -327,10 +345,8 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
             return k
         if k < n_steps:
             for j in range(substeps):
-                hint = _integrate(
-                    seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant, intent,
-                    k1, k2, k3, k4, tmp, hint,
-                )  # fmt: skip
+                hint = _integrate(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant,
+                                  hint)  # fmt: skip
     hint_io[0] = hint
     metrics[MT_SAMPLES] = k_end
     return -1
@@ -380,8 +396,7 @@ def _capture_at(t, eps, s, trig, sp, draws, cap, ws):
 
 
 @kernel
-def _integrate_sensed(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint, sp,
-                      draws, cap, ws):  # fmt: skip
+def _integrate_sensed(seg, t0, t1, s, trig, a, eta, hint, sp, draws, cap, ws):
     """:func:`_integrate` from ``t0`` to ``t1``, split at every tracker instant ``tau_j`` in
     between, where the sample is taken (the pieces keep RK4's order, as the walker-segment
     splits do).  Instants within ``1e-9`` of the step of ``t1`` are left to the next cycle's
@@ -398,7 +413,7 @@ def _integrate_sensed(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp,
             continue
         # one call site of _integrate: each inlined copy costs compile time
         t_end = tau if tau < t1 - eps else t1
-        hint = _integrate(seg, t, t_end, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint)
+        hint = _integrate(seg, t, t_end, s, trig, a, eta, hint)
         t = t_end
         if t_end == t1:
             ws[W_JNEXT] = j
@@ -488,14 +503,7 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
     nd = spring.shape[0]
     dead = nd - 1
     out = np.empty(_k.N_OUT)
-    intent = np.empty(5)
-    app = np.empty(6)
     row = np.empty(N_CHANNELS)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     if phase == PH_ACT:
         out = given
     if k_begin == 0 and phase != PH_ACT:
@@ -575,7 +583,7 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
         ws[W_V_SENT] = v_sent
         ws[W_W_SENT] = w_sent
         # 4. what the walker feels and the record, then the plant to t_(k+1)
-        hint, finite = _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics,
+        hint, finite = _observe(k, t, s, trig, seg, hint, a, eta, out, metrics,
                                 rec, sel, row, v_sent, w_sent, limited, xm, ym)  # fmt: skip
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
@@ -584,10 +592,8 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
             return k
         if k < n_steps:
             for j in range(substeps):
-                hint = _integrate_sensed(
-                    seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant, intent,
-                    k1, k2, k3, k4, tmp, hint, sp, draws, cap, ws,
-                )  # fmt: skip
+                hint = _integrate_sensed(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant,
+                                         eta_plant, hint, sp, draws, cap, ws)  # fmt: skip
             if not ideal_drive:
                 s[_m.V] = _pd.clamp_velocity(s[_m.V], dp[_pd.DP_V_MAX])
                 s[_m.OMEGA] = _pd.clamp_velocity(s[_m.OMEGA], dp[_pd.DP_W_MAX])
@@ -1384,19 +1390,11 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
 
 @loop_kernel
 def _plant_advance(s, seg, t0, t1, a, eta, substeps, hint):
-    intent = np.empty(5)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     trig = np.empty(6)
     _set_trig(s, trig)
     h = (t1 - t0) / substeps
     for j in range(substeps):
-        hint = _integrate(
-            seg, t0 + j * h, t0 + (j + 1) * h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint
-        )
+        hint = _integrate(seg, t0 + j * h, t0 + (j + 1) * h, s, trig, a, eta, hint)
     return hint
 
 

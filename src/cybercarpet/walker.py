@@ -54,15 +54,24 @@ def segment_at(seg, t, hint=0):
 
 
 @kernel
-def intention_of(seg, i, t, out):
-    """Evaluate segment ``i`` at time ``t``; ``out = [u_fwd, u_lat, Omega_w, vx, vy]``."""
+def intention_values(seg, i, t):
+    """Segment ``i`` at time ``t`` as the tuple ``(u_fwd, u_lat, Omega_w, vx, vy)`` (the
+    simulator's integrator keeps it in registers)."""
     tau = t - seg[i, T0]
     # Horner form c0 + tau (c1 + tau c2): with c2 = 0 exactly the linear c0 + c1 tau
-    out[0] = seg[i, UF0] + tau * (seg[i, UF1] + tau * seg[i, UF2])
-    out[1] = seg[i, UL0] + tau * (seg[i, UL1] + tau * seg[i, UL2])
-    out[2] = seg[i, OM0] + tau * (seg[i, OM1] + tau * seg[i, OM2])
-    out[3] = seg[i, VX0] + tau * (seg[i, VX1] + tau * seg[i, VX2])
-    out[4] = seg[i, VY0] + tau * (seg[i, VY1] + tau * seg[i, VY2])
+    return (
+        seg[i, UF0] + tau * (seg[i, UF1] + tau * seg[i, UF2]),
+        seg[i, UL0] + tau * (seg[i, UL1] + tau * seg[i, UL2]),
+        seg[i, OM0] + tau * (seg[i, OM1] + tau * seg[i, OM2]),
+        seg[i, VX0] + tau * (seg[i, VX1] + tau * seg[i, VX2]),
+        seg[i, VY0] + tau * (seg[i, VY1] + tau * seg[i, VY2]),
+    )
+
+
+@kernel
+def intention_of(seg, i, t, out):
+    """Evaluate segment ``i`` at time ``t``; ``out = [u_fwd, u_lat, Omega_w, vx, vy]``."""
+    out[0], out[1], out[2], out[3], out[4] = intention_values(seg, i, t)
 
 
 @kernel
