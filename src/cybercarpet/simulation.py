@@ -181,6 +181,19 @@ def _integrate(seg, t0, t1, s, trig, a, eta, hint):
 
 
 @kernel
+def _max_hypot(m, x, y):
+    """``max(m, hypot(x, y))`` for ``m >= 0`` and finite ``x, y``, exactly, calling
+    ``hypot`` (a tenth of a batch's time when called every sample) only where it can exceed
+    ``m``: ``x^2 + y^2`` in floating point is within a few ulp of the true square, so below
+    ``m^2 (1 - 1e-12)`` the rounded ``hypot`` cannot exceed ``m``.  For ``m < 1e-150`` (where
+    the squares may underflow) it is always called; where ``m^2`` overflows, ``x^2 + y^2``
+    overflows first if ``hypot(x, y) > m``."""
+    if m < 1e-150 or x * x + y * y >= m * m * (1.0 - 1e-12):
+        return max(m, math.hypot(x, y))
+    return m
+
+
+@kernel
 def _observe(k, t, s, trig, seg, hint, a, eta, out, metrics, rec, sel, row, v_sp,
              w_sp, limited, x_meas, y_meas):  # fmt: skip
     """What sample ``k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
@@ -209,13 +222,12 @@ def _observe(k, t, s, trig, seg, hint, a, eta, out, metrics, rec, sel, row, v_sp
     ):  # fmt: skip
         return hint, False
     # metrics
-    r = math.hypot(s[_m.X], s[_m.Y])
-    metrics[MT_MAX_R] = max(metrics[MT_MAX_R], r)
+    metrics[MT_MAX_R] = _max_hypot(metrics[MT_MAX_R], s[_m.X], s[_m.Y])
     metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
     metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
     metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
     metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
-    metrics[MT_PEAK_APP] = max(metrics[MT_PEAK_APP], math.hypot(acc_x, acc_y))
+    metrics[MT_PEAK_APP] = _max_hypot(metrics[MT_PEAK_APP], acc_x, acc_y)
     metrics[MT_LIMITED] += limited
     if rec.shape[0] > 0:
         vx, vy, vh = _m.virtual_pose(s)

@@ -175,9 +175,9 @@ def controller_step(p, c, m, out):
         return STATUS_OK
 
     # --- dead zone with hysteresis, Sect. 3.2.1 (feedback terms only) -----------------
-    r = math.hypot(x, y)
     on = True
     if p[P_DZ] != 0.0:
+        r = math.hypot(x, y)  # only here: hypot is a tenth of a batch's time
         on = c[C_DZON] != 0.0
         if on and r < p[P_ROFF]:
             on = False
