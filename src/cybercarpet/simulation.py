@@ -306,18 +306,19 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         _set_trig(s, trig)
         hint_io[0] = 0
     hint = hint_io[0]
+    jk = k_begin % nbuf  # the ring's slot of t_k, advanced without an integer division
     for k in range(k_begin, k_end):
         t = k * dt
+        jd = jk + 1 if jk + 1 < nbuf else 0  # the slot of t_(k - delay): (k - delay) % nbuf
         if compiled:
-            j = k % nbuf
-            mbuf[j, _k.M_T] = t
-            mbuf[j, _k.M_X] = s[_m.X]
-            mbuf[j, _k.M_Y] = s[_m.Y]
-            mbuf[j, _k.M_TH] = s[_m.THETA]
-            mbuf[j, _k.M_V] = s[_m.V]
-            mbuf[j, _k.M_W] = s[_m.OMEGA]
+            mbuf[jk, _k.M_T] = t
+            mbuf[jk, _k.M_X] = s[_m.X]
+            mbuf[jk, _k.M_Y] = s[_m.Y]
+            mbuf[jk, _k.M_TH] = s[_m.THETA]
+            mbuf[jk, _k.M_V] = s[_m.V]
+            mbuf[jk, _k.M_W] = s[_m.OMEGA]
             if k >= delay:
-                if _k.controller_step(p, c, mbuf[(k - delay) % nbuf], out) != _k.STATUS_OK:
+                if _k.controller_step(p, c, mbuf[jd], out) != _k.STATUS_OK:
                     metrics[MT_STATUS] = STATUS_SINGULAR
                     metrics[MT_SAMPLES] = k
                     return k
@@ -343,8 +344,8 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
             v_sp = s[_m.V] + a * dt  # sampling rule, step 5
             w_sp = s[_m.OMEGA] + eta * dt
         if compiled and k >= delay:
-            xm = mbuf[(k - delay) % nbuf, _k.M_X]
-            ym = mbuf[(k - delay) % nbuf, _k.M_Y]
+            xm = mbuf[jd, _k.M_X]
+            ym = mbuf[jd, _k.M_Y]
         else:
             xm = math.nan  # none yet, or (stepped from Python) filled in by the caller
             ym = math.nan
@@ -359,6 +360,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
             for j in range(substeps):
                 hint = _integrate(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant,
                                   hint)  # fmt: skip
+        jk = jd
     hint_io[0] = hint
     metrics[MT_SAMPLES] = k_end
     return -1
