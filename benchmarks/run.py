@@ -15,7 +15,10 @@ Figures (see ``benchmarks/README.md``):
 2. live-loop step -- ``Controller.step`` and ``Controller.step_into`` per call, against the
    same step in plain Python;
 3. batch -- ``simulate_batch`` of many independent loops, trajectory-steps per second, at
-   velocity and acceleration level, against single-run ``simulate`` and the pure-Python loop.
+   velocity and acceleration level, against single-run ``simulate`` and the pure-Python loop,
+   and at velocity level against a plain C version of the same loops (``c/closed_loop.c``,
+   built with ``gcc -O2 -fopenmp`` at run time, its results checked against the batch's);
+   target: at least the C rate.
 
 Shared machines are noisy: every figure is a median (and min) over repeats, and every
 ratio compares numbers measured in this same run.
@@ -470,18 +473,36 @@ def bench_batch(sz: Sizes, rep: Report, level: str) -> None:
     table = walker.table.tolist()
     s0 = ref_start()
 
+    import numba
+
+    c_t: list[float] = []
+    r_c: list[float] = []
+    c_out = None
+    c_threads = 0
     batch_t, single_t, py_t, r_single, r_py = [], [], [], [], []
     res = None
-    for _ in range(sz.batch_repeats):
-        t, res = timed(lambda: simulate_batch(ws, cs, ss, duration_s=sz.batch_duration_s))
-        ts = statistics.median(repeat(lambda: simulate(walker, ctl), 5))
-        tp, _ = timed(lambda: ref.closed_loop(table, p, s0, n_single))
-        batch_t.append(t)
-        single_t.append(ts)
-        py_t.append(tp)
-        rate = total / t
-        r_single.append(rate / (n_single / ts))
-        r_py.append(rate / (n_single / tp))
+    with tempfile.TemporaryDirectory(prefix="cybercarpet-bench-") as tmp:
+        folder = Path(tmp)
+        # the plain C baseline (velocity level: the default controller), built for this run
+        exe = build_c_baseline(folder) if not accel else "velocity level only"
+        if isinstance(exe, Path):
+            c_batch_input(ws, cs, ss, n_steps).tofile(folder / "in.bin")
+
+        for _ in range(sz.batch_repeats):
+            t, res = timed(lambda: simulate_batch(ws, cs, ss, duration_s=sz.batch_duration_s))
+            if isinstance(exe, Path):
+                tc, c_threads, c_out = run_c_batch(exe, folder / "in.bin", folder / "out.bin",
+                                                   len(ws), numba.get_num_threads())  # fmt: skip
+                c_t.append(tc)
+                r_c.append(tc / t)  # batch rate / C rate
+            ts = statistics.median(repeat(lambda: simulate(walker, ctl), 5))
+            tp, _ = timed(lambda: ref.closed_loop(table, p, s0, n_single))
+            batch_t.append(t)
+            single_t.append(ts)
+            py_t.append(tp)
+            rate = total / t
+            r_single.append(rate / (n_single / ts))
+            r_py.append(rate / (n_single / tp))
     # one loop of the batch, simulated alone, ends in the same state
     one = simulate(ws[0], cs[0], duration_s=sz.batch_duration_s, start=ss[0])
     err = max_diff(res.final_state[0], one.final_state)
@@ -504,6 +525,100 @@ def bench_batch(sz: Sizes, rep: Report, level: str) -> None:
         "ratio_over_single": statistics.median(r_single),
         "ratio_over_pure_python": statistics.median(r_py),
     }
+    if c_out is not None:
+        err = c_agreement(c_out, res)
+        rep.check(f"batch ({level}): plain C vs simulate_batch (final states and metrics, "
+                  f"{len(ws)} loops)", err, TOL_SAME_SCHEME)  # fmt: skip
+        ct = stats(c_t)
+        rep.batch[level]["c_baseline"] = {
+            "build": " ".join(C_BUILD),
+            "threads": c_threads,
+            "wall_s": ct,
+            "steps_per_s": total / ct["median"],
+            "steps_per_s_best": total / ct["min"],
+            "ratio_batch_over_c": statistics.median(r_c),
+            "max_abs_diff": err,
+            "tol": TOL_SAME_SCHEME,
+        }
+    elif not accel:
+        rep.batch[level]["c_baseline"] = {"missing": exe}
+
+
+# --- 3'. the plain C baseline of the batch ----------------------------------------------------
+
+#: The C source of the batch's baseline (velocity level, default controller).
+C_SOURCE = Path(__file__).resolve().parent / "c" / "closed_loop.c"
+#: How it is built (into a temporary folder, at every run).
+C_BUILD = ("gcc", "-O2", "-fopenmp")
+#: Columns of the C program's output per loop: the final state, then these metrics of
+#: :class:`~cybercarpet.simulation.BatchResult`, then the samples it ran.
+C_METRICS = ("max_radius", "peak_v", "peak_omega", "peak_a", "peak_eta", "peak_apparent_accel")
+
+
+def build_c_baseline(folder: Path) -> Path | str:
+    """Compile :data:`C_SOURCE` with :data:`C_BUILD` into ``folder``; the executable, or why
+    not (no gcc, or what the compiler said)."""
+    import shutil
+
+    if shutil.which(C_BUILD[0]) is None:
+        return f"{C_BUILD[0]} not found"
+    exe = folder / "closed_loop"
+    proc = subprocess.run([*C_BUILD, str(C_SOURCE), "-o", str(exe), "-lm"],
+                          capture_output=True, text=True)  # fmt: skip
+    if proc.returncode != 0:
+        return f"{' '.join(C_BUILD)} failed: {proc.stderr.strip()[-300:]}"
+    return exe
+
+
+def c_batch_input(ws: list, cs: list, ss: list, n_steps: int) -> np.ndarray:
+    """The C program's input (``closed_loop.c``, "Use") for the loops ``ws, cs, ss`` of
+    :func:`batch_inputs` at velocity level: each controller's gains are read from its packed
+    parameters (smooth law ``k``, observer ``k_w``, ``wf_max``), each walker's table is
+    written once."""
+    from cybercarpet.control import layout as L
+
+    for i, c in enumerate(cs):
+        q = c.params
+        if (q[L.P_LAW], q[L.P_FF], q[L.P_DZ], q[L.P_LEVEL]) != (L.LAW_SMOOTH, 1.0, 0.0,
+                                                                L.LEVEL_VELOCITY):  # fmt: skip
+            raise ValueError(f"the C baseline runs the smooth law with feedforward at velocity "
+                             f"level, without dead zone; loop {i} has {c.describe()}")  # fmt: skip
+    tables: dict[int, int] = {}
+    rows: list[np.ndarray] = []
+    for w in ws:
+        if id(w) not in tables:
+            tables[id(w)] = len(rows)
+            rows.append(np.asarray(w.table, dtype=float))
+    dt = 1.0 / cs[0].rate_hz
+    head = [len(ws), n_steps, dt, len(rows), *(r.shape[0] for r in rows)]
+    per = np.array([[tables[id(w)], c.params[L.P_FB], c.params[L.P_KW], c.params[L.P_WFMAX],
+                     *s.state()] for w, c, s in zip(ws, cs, ss, strict=True)])  # fmt: skip
+    return np.concatenate([np.array(head, dtype=float), *(r.ravel() for r in rows),
+                           per.ravel()])  # fmt: skip
+
+
+def run_c_batch(exe: Path, data_in: Path, data_out: Path, n_loops: int,
+                threads: int) -> tuple[float, int, np.ndarray]:
+    """One run of the C program on ``threads`` OpenMP threads: the wall time of its parallel
+    loop (it times itself, so process start and file input/output are not counted), its
+    thread count, and its ``(n_loops, 16)`` results."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads))
+    proc = subprocess.run([str(exe), str(data_in), str(data_out)], capture_output=True,
+                          text=True, env=env, check=True)  # fmt: skip
+    wall, used = proc.stdout.split()
+    return float(wall), int(used), np.fromfile(data_out).reshape(n_loops, 9 + len(C_METRICS) + 1)
+
+
+def c_agreement(out: np.ndarray, res: Any) -> float:
+    """Max abs difference between the C program's final states and metrics and those of
+    ``simulate_batch`` (``res``), over all loops; infinite if a loop ran a different number
+    of samples."""
+    if not np.array_equal(out[:, -1], res.steps + 1):
+        return math.inf
+    worst = max_diff(out[:, :9], res.final_state)
+    for j, name in enumerate(C_METRICS):
+        worst = max(worst, max_diff(out[:, 9 + j], getattr(res, name)))
+    return worst
 
 
 def ref_start() -> list[float]:
@@ -631,6 +746,17 @@ def print_report(rep: Report) -> None:
             ("  pure-Python RK4 loop", fmt_rate(b["pure_python_steps_per_s"]), "", "",
              f"{b['ratio_over_pure_python']:.0f}x")
         )  # fmt: skip
+        cb = b.get("c_baseline")
+        if cb is not None and "missing" in cb:
+            rows.append(("  plain C baseline", f"not run: {cb['missing']}", "", "", ""))
+        elif cb is not None:
+            rows.append(
+                (f"  plain C, {cb['build']} ({cb['threads']} threads)",
+                 f"{fmt_rate(cb['steps_per_s'])} (best {fmt_rate(cb['steps_per_s_best'])})",
+                 fmt_time(cb["wall_s"]["median"]),
+                 f">= C rate {verdict(cb['ratio_batch_over_c'] >= 1.0)}",
+                 f"{cb['ratio_batch_over_c']:.2f}")
+            )  # fmt: skip
     print_table(rows, ("", "steps/s", "wall", "target", "batch / this"))
 
     print("\nAgreement checks (max abs difference, tolerance):")
@@ -720,9 +846,20 @@ def readme_rows(rep: Report) -> list[tuple[str, str, str, str]]:
         "pure Python " + ", ".join(
             f"{short_rate(rep.batch[lv]['pure_python_steps_per_s'])} "
             f"({rep.batch[lv]['ratio_over_pure_python']:.0f}×, {lv})" for lv in levels
-        ),
+        ) + c_cell(rep.batch[levels[0]].get("c_baseline")),
     )  # fmt: skip
     return [single, step, batch]
+
+
+def c_cell(cb: dict[str, Any] | None) -> str:
+    """The plain C baseline's part of the batch row's baselines (nothing if it was not
+    part of the run): its rate and the batch's rate over it, or why it did not run."""
+    if cb is None:
+        return ""
+    if "missing" in cb:
+        return f"; plain C not run ({cb['missing']})"
+    return (f"; plain C ({cb['build']}) {short_rate(cb['steps_per_s'])} "
+            f"(batch / C {cb['ratio_batch_over_c']:.2f}, velocity)")  # fmt: skip
 
 
 def readme_table(rep: Report) -> str:
