@@ -183,3 +183,15 @@ def test_the_readme_has_the_markers_around_a_table_of_these_rows():
         "run python -m benchmarks.run --readme"
     )
     assert "`python -m benchmarks.run" in block and "--quick" not in block
+
+
+def test_the_batch_row_names_the_plain_c_baseline_when_it_ran():
+    rep = _report()
+    rep.batch["velocity"]["c_baseline"] = {"build": "gcc -O2 -fopenmp", "steps_per_s": 5.18e6,
+                                           "ratio_batch_over_c": 1.07}  # fmt: skip
+    assert B.readme_rows(rep)[2][3] == (
+        "pure Python 51 k/s (78×, velocity), 46 k/s (73×, acceleration); plain C "
+        "(gcc -O2 -fopenmp) 5.2 M/s (batch / C 1.07, velocity)"
+    )
+    rep.batch["velocity"]["c_baseline"] = {"missing": "gcc not found"}
+    assert B.readme_rows(rep)[2][3].endswith("; plain C not run (gcc not found)")
