@@ -732,20 +732,29 @@ def _python_loop(
 def _batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay, metrics, rec_all,
            rec_start, sel, runs):  # fmt: skip
     """The loops ``i`` in ``runs`` of an ideal-platform batch (one thread's share,
-    :func:`_in_threads`); records into ``rec_all[rec_start[i]:]`` when it has rows."""
+    :func:`_in_threads`); records into ``rec_all[rec_start[i]:]`` when it has rows.
+
+    A run works on copies of its rows of ``C``, ``S`` and ``metrics``, written back at its
+    end: the rows of neighbouring runs share cache lines, and the threads take the runs
+    interleaved, so writing the rows in place every sample made the cores fight over them."""
     empty = np.empty((0, sel.shape[0]))
     for j in range(runs.shape[0]):
         i = runs[j]
         seg = seg_all[seg_start[i] : seg_start[i] + seg_len[i]]
         n = n_steps[i]
         rec = rec_all[rec_start[i] : rec_start[i] + n + 1] if rec_all.shape[0] > 0 else empty
+        c = C[i].copy()
+        s = S[i].copy()
+        mt = metrics[i].copy()
         # the argument types of a single run's call from Python (read-only parameters and
         # walker table, see simulate_batch; ints that are no literals): the loop compiled
         # for single runs serves the batch too, one compile instead of two
         k0 = n - n
-        _closed_loop(P[i], C[i], S[i], seg, n, substeps, delay, rec, sel, metrics[i],
-                     np.empty(6), np.zeros(1, dtype=np.int64), k0, n + 1,
-                     np.empty(0))  # fmt: skip
+        _closed_loop(P[i], c, s, seg, n, substeps, delay, rec, sel, mt, np.empty(6),
+                     np.zeros(1, dtype=np.int64), k0, n + 1, np.empty(0))  # fmt: skip
+        C[i] = c
+        S[i] = s
+        metrics[i] = mt
 
 
 @batch_kernel
