@@ -783,19 +783,31 @@ def _plant_batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay,
                     mout)  # fmt: skip
 
 
-def _in_threads(kernel_fn: Any, n: int, *args: Any) -> None:
+def _in_threads(kernel_fn: Any, n: int, *args: Any, private: tuple[int, ...] = ()) -> None:
     """Run ``kernel_fn(*args, runs)`` over the runs ``0 .. n-1`` on ``numba.get_num_threads()``
     threads (``NUMBA_NUM_THREADS`` sets it), thread ``j`` taking runs ``j, j + T, j + 2T,
     ...`` (interleaved: runs of different lengths spread evenly).  The kernel releases the
-    GIL; the runs are independent, so the result does not depend on the thread count."""
+    GIL; the runs are independent, so the result does not depend on the thread count.
+
+    The arrays at the positions ``private`` of ``args`` (inputs the kernel only reads) are
+    copied for each thread, with their flags: numba counts the references to an array
+    (an atomic add on its header) at every call of a kernel that takes it, several times
+    per sample, and threads sharing one header fight over its cache line."""
     threads = max(1, min(int(numba.get_num_threads()), n))
     if threads == 1:
         kernel_fn(*args, np.arange(n, dtype=np.int64))
         return
     from concurrent.futures import ThreadPoolExecutor
 
+    def own(a: np.ndarray) -> np.ndarray:
+        c = a.copy()
+        c.flags.writeable = a.flags.writeable
+        return c
+
     def share(j: int) -> None:
-        kernel_fn(*args, np.arange(j, n, threads, dtype=np.int64))
+        mine = [own(a) if i in private and isinstance(a, np.ndarray) else a
+                for i, a in enumerate(args)]
+        kernel_fn(*mine, np.arange(j, n, threads, dtype=np.int64))
 
     with ThreadPoolExecutor(threads) as pool:
         list(pool.map(share, range(threads)))  # re-raises what a thread raised
@@ -1308,7 +1320,7 @@ def simulate_batch(
     dt = 1.0 / rate
     if profile.ideal:
         _in_threads(_batch, n, P, C, S, seg_all, seg_start, seg_len, steps, sub, delay,
-                    metrics, rec_all, rec_start, sel_arr)  # fmt: skip
+                    metrics, rec_all, rec_start, sel_arr, private=(0, 3, 12))  # fmt: skip
     else:
         for lo in range(0, n, BATCH_CHUNK):  # the draws of one chunk in memory at a time
             hi = min(n, lo + BATCH_CHUNK)
@@ -1323,7 +1335,7 @@ def simulate_batch(
                 P[lo:hi], C[lo:hi], S[lo:hi], seg_all, seg_start[lo:hi], seg_len[lo:hi],
                 steps[lo:hi], sub, delay, metrics[lo:hi], sub_rec, rec_start[lo:hi], sel_arr,
                 r0.dp, r0.ideal_drive, r0.sp, np.concatenate([r.draws for r in rigs]),
-                draws_start, draws_len, r0.n_ring, r0.dead,
+                draws_start, draws_len, r0.n_ring, r0.dead, private=(0, 3, 12, 13, 15, 16),
             )  # fmt: skip
     records = None
     if sel is not None:
