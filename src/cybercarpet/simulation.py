@@ -194,14 +194,16 @@ def _max_hypot(m, x, y):
 
 
 @kernel
-def _observe(k, t, s, trig, seg, hint, a, eta, out, metrics, rec, sel, row, v_sp,
-             w_sp, limited, x_meas, y_meas):  # fmt: skip
-    """What sample ``k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
+def _observe(t, s, trig, seg, hint, a, eta, metrics, limited):
+    """What sample ``t_k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
     t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper 2, Sect.
-    V), the run's metrics and, if ``rec`` has rows, row ``k`` of the channels ``sel`` (indices
-    into :data:`CHANNELS`; ``row`` is scratch of ``N_CHANNELS``).  Returns ``(hint,
-    finite)``: ``finite`` is False (nothing recorded) when the state, the command or what the
-    walker feels stopped being finite."""
+    V) and the run's metrics.  Returns ``(hint, finite, felt)``: ``finite`` is False (the
+    metrics untouched) when the state, the command or what the walker feels stopped being
+    finite; ``felt`` is what :func:`_record` records of it.
+
+    The recording is a kernel of its own, called only when there is a record: every array
+    a kernel takes costs an atomic reference count in and out at every sample (numba's
+    pruning of them fails on these kernels), so the per-sample kernels take few arrays."""
     hint = segment_at(seg, t, hint)
     intent = intention_values(seg, hint, t)
     cw = trig[2]
@@ -215,63 +217,69 @@ def _observe(k, t, s, trig, seg, hint, a, eta, out, metrics, rec, sel, row, v_sp
     acc_x = app[0] + app[2] + app[4]
     acc_y = app[1] + app[3] + app[5]
     # divergence: the state, the command and what the walker feels must stay finite
-    if not (
+    finite = (
         math.isfinite(s[_m.X]) and math.isfinite(s[_m.Y]) and math.isfinite(s[_m.THETA])
         and math.isfinite(s[_m.V]) and math.isfinite(s[_m.OMEGA]) and math.isfinite(a)
         and math.isfinite(eta) and math.isfinite(acc_x) and math.isfinite(acc_y)
-    ):  # fmt: skip
-        return hint, False
-    # metrics
-    metrics[MT_MAX_R] = _max_hypot(metrics[MT_MAX_R], s[_m.X], s[_m.Y])
-    metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
-    metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
-    metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
-    metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
-    metrics[MT_PEAK_APP] = _max_hypot(metrics[MT_PEAK_APP], acc_x, acc_y)
-    metrics[MT_LIMITED] += limited
-    if rec.shape[0] > 0:
-        vx, vy, vh = _m.virtual_pose(s)
-        row[0] = t
-        row[1] = s[_m.X]
-        row[2] = s[_m.Y]
-        row[3] = s[_m.THETA]
-        row[4] = s[_m.THETA_W]
-        row[5] = s[_m.V]
-        row[6] = s[_m.OMEGA]
-        row[7] = a
-        row[8] = eta
-        row[9] = out[_k.O_VREF]
-        row[10] = out[_k.O_WREF]
-        row[11] = out[_k.O_VFB]
-        row[12] = out[_k.O_WFB]
-        row[13] = out[_k.O_VFF]
-        row[14] = out[_k.O_WFF]
-        row[15] = out[_k.O_VHX]
-        row[16] = out[_k.O_VHY]
-        row[17] = vwx
-        row[18] = vwy
-        row[19] = intent[2]
-        row[20] = u_fwd
-        row[21] = u_lat
-        row[22] = vx
-        row[23] = vy
-        row[24] = vh
-        row[25] = out[_k.O_DZ]
-        row[26], row[27], row[28], row[29], row[30], row[31] = app
-        row[32] = acc_x
-        row[33] = acc_y
-        row[34] = s[_m.OX]
-        row[35] = s[_m.OY]
-        row[36] = s[_m.PHI]
-        row[37] = v_sp
-        row[38] = w_sp
-        row[39] = limited
-        row[40] = x_meas
-        row[41] = y_meas
-        dst = rec[k]
-        for i in range(sel.shape[0]):
-            dst[i] = row[sel[i]]
-    return hint, True
+    )  # fmt: skip
+    if finite:
+        metrics[MT_MAX_R] = _max_hypot(metrics[MT_MAX_R], s[_m.X], s[_m.Y])
+        metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
+        metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
+        metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
+        metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
+        metrics[MT_PEAK_APP] = _max_hypot(metrics[MT_PEAK_APP], acc_x, acc_y)
+        metrics[MT_LIMITED] += limited
+    return hint, finite, (intent[2], vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y)
+
+
+@kernel
+def _record(k, t, s, out, felt, a, eta, v_sp, w_sp, limited, x_meas, y_meas, rec, sel, row):
+    """Row ``k`` of ``rec``: the channels ``sel`` (indices into :data:`CHANNELS`) of sample
+    ``t_k``, ``felt`` as :func:`_observe` returned it (``row`` is scratch of
+    ``N_CHANNELS``)."""
+    omega_w, vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y = felt
+    vx, vy, vh = _m.virtual_pose(s)
+    row[0] = t
+    row[1] = s[_m.X]
+    row[2] = s[_m.Y]
+    row[3] = s[_m.THETA]
+    row[4] = s[_m.THETA_W]
+    row[5] = s[_m.V]
+    row[6] = s[_m.OMEGA]
+    row[7] = a
+    row[8] = eta
+    row[9] = out[_k.O_VREF]
+    row[10] = out[_k.O_WREF]
+    row[11] = out[_k.O_VFB]
+    row[12] = out[_k.O_WFB]
+    row[13] = out[_k.O_VFF]
+    row[14] = out[_k.O_WFF]
+    row[15] = out[_k.O_VHX]
+    row[16] = out[_k.O_VHY]
+    row[17] = vwx
+    row[18] = vwy
+    row[19] = omega_w
+    row[20] = u_fwd
+    row[21] = u_lat
+    row[22] = vx
+    row[23] = vy
+    row[24] = vh
+    row[25] = out[_k.O_DZ]
+    row[26], row[27], row[28], row[29], row[30], row[31] = app
+    row[32] = acc_x
+    row[33] = acc_y
+    row[34] = s[_m.OX]
+    row[35] = s[_m.OY]
+    row[36] = s[_m.PHI]
+    row[37] = v_sp
+    row[38] = w_sp
+    row[39] = limited
+    row[40] = x_meas
+    row[41] = y_meas
+    dst = rec[k]
+    for i in range(sel.shape[0]):
+        dst[i] = row[sel[i]]
 
 
 @loop_kernel
@@ -349,13 +357,14 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         else:
             xm = math.nan  # none yet, or (stepped from Python) filled in by the caller
             ym = math.nan
-        hint, finite = _observe(k, t, s, trig, seg, hint, a, eta, out, metrics,
-                                rec, sel, row, v_sp, w_sp, 0.0, xm, ym)  # fmt: skip
+        hint, finite, felt = _observe(t, s, trig, seg, hint, a, eta, metrics, 0.0)
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
             hint_io[0] = hint
             return k
+        if rec.shape[0] > 0:
+            _record(k, t, s, out, felt, a, eta, v_sp, w_sp, 0.0, xm, ym, rec, sel, row)
         if k < n_steps:
             for j in range(substeps):
                 hint = _integrate(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant,
@@ -597,13 +606,14 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
         ws[W_V_SENT] = v_sent
         ws[W_W_SENT] = w_sent
         # 4. what the walker feels and the record, then the plant to t_(k+1)
-        hint, finite = _observe(k, t, s, trig, seg, hint, a, eta, out, metrics,
-                                rec, sel, row, v_sent, w_sent, limited, xm, ym)  # fmt: skip
+        hint, finite, felt = _observe(t, s, trig, seg, hint, a, eta, metrics, limited)
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
             hint_io[0] = hint
             return k
+        if rec.shape[0] > 0:
+            _record(k, t, s, out, felt, a, eta, v_sent, w_sent, limited, xm, ym, rec, sel, row)
         if k < n_steps:
             for j in range(substeps):
                 hint = _integrate_sensed(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant,
