@@ -8,6 +8,11 @@ estimate ``(vhx, vhy)`` [m/s].
 
 Conventions (paper 1, eq. (6)): ``sgn(z) = 1`` for ``z >= 0`` and ``-1`` otherwise; at the
 acceleration level ``d sgn(z) / dz := 0`` (paper 2, Sect. IV-B).
+
+Each law of ``theta`` has a twin ``*_cs`` that takes ``cos theta, sin theta`` instead (the
+law itself is written there, once): one controller step evaluates several laws at the same
+``theta``, and :func:`~cybercarpet.control.step.controller_step` computes the pair once for
+all of them (the trigonometric functions are the largest cost of a batch's sample).
 """
 
 from __future__ import annotations
@@ -39,8 +44,12 @@ def decoupling_inverse(x, y, theta, u1, u2, tol):
     matrix is singular: at the origin, or where ``|cos alpha| <= tol`` (walker on the Y_T
     axis).  The caller turns that into :class:`~cybercarpet.control.SingularityError`.
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
+    return decoupling_inverse_cs(x, y, math.cos(theta), math.sin(theta), u1, u2, tol)
+
+
+@kernel
+def decoupling_inverse_cs(x, y, c, s, u1, u2, tol):
+    """:func:`decoupling_inverse` given ``c = cos theta``, ``s = sin theta``."""
     d = x * c + y * s
     r = math.hypot(x, y)
     if r == 0.0 or abs(d) <= tol * r:
@@ -54,7 +63,13 @@ def decoupling_law(x, y, theta, k, tol):
 
     The decoupling inverse with ``u = -k [x, y]``; closed loop ``x' = -k x``, ``y' = -k y``.
     """
-    return decoupling_inverse(x, y, theta, -k * x, -k * y, tol)
+    return decoupling_law_cs(x, y, math.cos(theta), math.sin(theta), k, tol)
+
+
+@kernel
+def decoupling_law_cs(x, y, c, s, k, tol):
+    """:func:`decoupling_law` given ``c = cos theta``, ``s = sin theta``."""
+    return decoupling_inverse_cs(x, y, c, s, -k * x, -k * y, tol)
 
 
 @kernel
@@ -65,7 +80,13 @@ def decoupling_pi_law(x, y, theta, k, ki, ix, iy, tol):
     ``p'' + k p' + k_i p = V_w'``, which removes the steady-state error ``V / k`` of a walker
     at constant velocity.
     """
-    return decoupling_inverse(x, y, theta, -k * x - ki * ix, -k * y - ki * iy, tol)
+    return decoupling_pi_law_cs(x, y, math.cos(theta), math.sin(theta), k, ki, ix, iy, tol)
+
+
+@kernel
+def decoupling_pi_law_cs(x, y, c, s, k, ki, ix, iy, tol):
+    """:func:`decoupling_pi_law` given ``c = cos theta``, ``s = sin theta``."""
+    return decoupling_inverse_cs(x, y, c, s, -k * x - ki * ix, -k * y - ki * iy, tol)
 
 
 @kernel
@@ -76,11 +97,15 @@ def sign_law(x, y, theta, k):
     ``x' = -k |cos alpha| x``.  At ``R = 0`` the angle alpha is undefined: the law returns
     ``(0, 0)`` there (the discontinuity that the dead zone of Sect. 3.2.1 hides).
     """
+    return sign_law_cs(x, y, math.cos(theta), math.sin(theta), k)
+
+
+@kernel
+def sign_law_cs(x, y, c, s, k):
+    """:func:`sign_law` given ``c = cos theta``, ``s = sin theta``."""
     r = math.hypot(x, y)
     if r == 0.0:
         return 0.0, 0.0
-    c = math.cos(theta)
-    s = math.sin(theta)
     sg = sgn(x * c + y * s)
     return k * r * sg, k * (y * c - x * s) / r * sg
 
@@ -94,8 +119,12 @@ def smooth_law(x, y, theta, k):
 
     Eqs. (6)-(7) multiplied by ``R``; closed loop eq. (12), ``x' = -k R |cos alpha| x``.
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
+    return smooth_law_cs(x, y, math.cos(theta), math.sin(theta), k)
+
+
+@kernel
+def smooth_law_cs(x, y, c, s, k):
+    """:func:`smooth_law` given ``c = cos theta``, ``s = sin theta``."""
     sg = sgn(x * c + y * s)
     return k * (x * x + y * y) * sg, k * (y * c - x * s) * sg
 
@@ -120,8 +149,12 @@ def feedforward(x, y, theta, vhx, vhy, wf_max):
     At ``R = 0`` the argument of ``sat`` is taken as its limit, ``+-wf_max`` (0 when the
     lateral component is 0 too), as footnote 3 of paper 1 intends.
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
+    return feedforward_cs(x, y, math.cos(theta), math.sin(theta), vhx, vhy, wf_max)
+
+
+@kernel
+def feedforward_cs(x, y, c, s, vhx, vhy, wf_max):
+    """:func:`feedforward` given ``c = cos theta``, ``s = sin theta``."""
     vf = c * vhx + s * vhy
     q = -s * vhx + c * vhy
     r = math.hypot(x, y)
@@ -143,8 +176,12 @@ def smooth_law_rate(x, y, theta, xd, yd, omega, k):
 
     ``(xd, yd)`` is the walker's velocity from eq. (3) (paper 2, Sect. IV-B).
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
+    return smooth_law_rate_cs(x, y, math.cos(theta), math.sin(theta), xd, yd, omega, k)
+
+
+@kernel
+def smooth_law_rate_cs(x, y, c, s, xd, yd, omega, k):
+    """:func:`smooth_law_rate` given ``c = cos theta``, ``s = sin theta``."""
     d = x * c + y * s
     sg = sgn(d)
     return 2.0 * k * (x * xd + y * yd) * sg, k * (yd * c - xd * s - omega * d) * sg
@@ -161,8 +198,13 @@ def feedforward_rate(x, y, theta, xd, yd, omega, vhx, vhy, wf_max):
     the centre (1 nm, where any lateral estimate above 2 nm/s saturates) it is taken as 0,
     so the result is finite for every finite input.
     """
-    c = math.cos(theta)
-    s = math.sin(theta)
+    return feedforward_rate_cs(x, y, math.cos(theta), math.sin(theta), xd, yd, omega, vhx, vhy,
+                               wf_max)  # fmt: skip
+
+
+@kernel
+def feedforward_rate_cs(x, y, c, s, xd, yd, omega, vhx, vhy, wf_max):
+    """:func:`feedforward_rate` given ``c = cos theta``, ``s = sin theta``."""
     vf = c * vhx + s * vhy
     q = -s * vhx + c * vhy
     r = math.hypot(x, y)
@@ -188,5 +230,13 @@ def backstepping_law(x, y, theta, v, omega, v_ref, omega_ref, v_ref_rate, omega_
     eq. (1), paper 2: ``A^T [x, y, 0]^T = [-(x cos theta + y sin theta), 0]``.  Then eq. (13)'s
     ``V2 = V1 + |xi1 - xi1_d|^2 / 2`` has ``V2' = V1_d' - z^T K z <= 0`` (eq. (15)).
     """
+    return backstepping_law_cs(x, y, math.cos(theta), math.sin(theta), v, omega, v_ref,
+                               omega_ref, v_ref_rate, omega_ref_rate, k1, k2)  # fmt: skip
+
+
+@kernel
+def backstepping_law_cs(x, y, c, s, v, omega, v_ref, omega_ref, v_ref_rate, omega_ref_rate, k1,
+                        k2):  # fmt: skip
+    """:func:`backstepping_law` given ``c = cos theta``, ``s = sin theta``."""
     a, eta = cascaded_law(v, omega, v_ref, omega_ref, v_ref_rate, omega_ref_rate, k1, k2)
-    return a + (x * math.cos(theta) + y * math.sin(theta)), eta
+    return a + (x * c + y * s), eta

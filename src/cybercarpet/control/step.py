@@ -27,15 +27,15 @@ import numpy as np
 
 from cybercarpet._jit import kernel, loop_kernel
 from cybercarpet.control.laws import (
-    backstepping_law,
+    backstepping_law_cs,
     cascaded_law,
-    decoupling_law,
-    decoupling_pi_law,
-    feedforward,
-    feedforward_rate,
-    sign_law,
-    smooth_law,
-    smooth_law_rate,
+    decoupling_law_cs,
+    decoupling_pi_law_cs,
+    feedforward_cs,
+    feedforward_rate_cs,
+    sign_law_cs,
+    smooth_law_cs,
+    smooth_law_rate_cs,
 )
 
 # the layouts and codes, defined once (numba-free) in cybercarpet.control.layout
@@ -173,6 +173,9 @@ def controller_step(p, c, m, out):
     out[O_VHY] = vhy
     if law == LAW_NONE:
         return STATUS_OK
+    # cos and sin of the measured theta, once for every law below (laws.py, module doc)
+    cth = math.cos(th)
+    sth = math.sin(th)
 
     # --- dead zone with hysteresis, Sect. 3.2.1 (feedback terms only) -----------------
     on = True
@@ -192,27 +195,27 @@ def controller_step(p, c, m, out):
     wfb = 0.0
     if on:
         if law == LAW_IOL:
-            vfb, wfb, ok = decoupling_law(x, y, th, k, p[P_FB + 1])
+            vfb, wfb, ok = decoupling_law_cs(x, y, cth, sth, k, p[P_FB + 1])
             if not ok:
                 return STATUS_SINGULAR
         elif law == LAW_IOL_PI:
-            vfb, wfb, ok = decoupling_pi_law(x, y, th, k, p[P_FB + 1], c[C_IX], c[C_IY],
-                                             p[P_FB + 2])  # fmt: skip
+            vfb, wfb, ok = decoupling_pi_law_cs(x, y, cth, sth, k, p[P_FB + 1], c[C_IX],
+                                                c[C_IY], p[P_FB + 2])  # fmt: skip
             if not ok:
                 return STATUS_SINGULAR
             c[C_IX] += h * x
             c[C_IY] += h * y
         elif law == LAW_SGN:
-            vfb, wfb = sign_law(x, y, th, k)
+            vfb, wfb = sign_law_cs(x, y, cth, sth, k)
         elif law == LAW_SMOOTH:
-            vfb, wfb = smooth_law(x, y, th, k)
+            vfb, wfb = smooth_law_cs(x, y, cth, sth, k)
 
     # --- feedforward, eq. (13) --------------------------------------------------------
     ff = p[P_FF] != 0.0
     vff = 0.0
     wff = 0.0
     if ff:
-        vff, wff = feedforward(x, y, th, vhx, vhy, p[P_WFMAX])
+        vff, wff = feedforward_cs(x, y, cth, sth, vhx, vhy, p[P_WFMAX])
     v_ref = vfb + vff
     w_ref = wfb + wff
     out[O_VFB] = vfb
@@ -229,22 +232,20 @@ def controller_step(p, c, m, out):
     # --- acceleration level, paper 2: analytic xi1_d' with V_w locally constant -------
     wx = vhx if ff else 0.0
     wy = vhy if ff else 0.0
-    cth = math.cos(th)
-    sth = math.sin(th)
     xd = -vm * cth + y * wm + wx  # eq. (3), with the estimate for V_w
     yd = -vm * sth - x * wm + wy
     vfb_d = 0.0
     wfb_d = 0.0
     if on:
-        vfb_d, wfb_d = smooth_law_rate(x, y, th, xd, yd, wm, k)
+        vfb_d, wfb_d = smooth_law_rate_cs(x, y, cth, sth, xd, yd, wm, k)
     vff_d = 0.0
     wff_d = 0.0
     if ff:
-        vff_d, wff_d = feedforward_rate(x, y, th, xd, yd, wm, vhx, vhy, p[P_WFMAX])
+        vff_d, wff_d = feedforward_rate_cs(x, y, cth, sth, xd, yd, wm, vhx, vhy,
+                                           p[P_WFMAX])  # fmt: skip
     if int(p[P_ACC]) == ACC_BACKSTEPPING:
-        a, eta = backstepping_law(
-            x, y, th, vm, wm, v_ref, w_ref, vfb_d + vff_d, wfb_d + wff_d, p[P_AC], p[P_AC + 1]
-        )
+        a, eta = backstepping_law_cs(x, y, cth, sth, vm, wm, v_ref, w_ref, vfb_d + vff_d,
+                                     wfb_d + wff_d, p[P_AC], p[P_AC + 1])  # fmt: skip
     else:
         a, eta = cascaded_law(vm, wm, v_ref, w_ref, vfb_d + vff_d, wfb_d + wff_d, p[P_AC],
                               p[P_AC + 1])  # fmt: skip
