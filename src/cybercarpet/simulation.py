@@ -194,16 +194,33 @@ def _max_hypot(m, x, y):
 
 
 @kernel
-def _observe(t, s, trig, seg, hint, a, eta, metrics, limited):
-    """What sample ``t_k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
-    t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper 2, Sect.
-    V) and the run's metrics.  Returns ``(hint, finite, felt)``: ``finite`` is False (the
-    metrics untouched) when the state, the command or what the walker feels stopped being
-    finite; ``felt`` is what :func:`_record` records of it.
+def _peaks_of(metrics):
+    """The metrics :func:`_observe` updates, as a tuple: ``metrics[MT_MAX_R:MT_PEAK_APP +
+    1]`` and ``metrics[MT_LIMITED]``."""
+    return (metrics[MT_MAX_R], metrics[MT_PEAK_V], metrics[MT_PEAK_W], metrics[MT_PEAK_A],
+            metrics[MT_PEAK_ETA], metrics[MT_PEAK_APP], metrics[MT_LIMITED])  # fmt: skip
 
-    The recording is a kernel of its own, called only when there is a record: every array
-    a kernel takes costs an atomic reference count in and out at every sample (numba's
-    pruning of them fails on these kernels), so the per-sample kernels take few arrays."""
+
+@kernel
+def _set_peaks(metrics, peaks):
+    """Write the tuple of :func:`_peaks_of` back into ``metrics``."""
+    (metrics[MT_MAX_R], metrics[MT_PEAK_V], metrics[MT_PEAK_W], metrics[MT_PEAK_A],
+     metrics[MT_PEAK_ETA], metrics[MT_PEAK_APP], metrics[MT_LIMITED]) = peaks  # fmt: skip
+
+
+@kernel
+def _observe(t, x, y, th, v, w, trig, seg, hint, a, eta, peaks, limited):
+    """What sample ``t_k`` shows, state ``(x, y, theta, v, omega)`` at ``t_k`` (``trig`` the
+    cosines and sines of its angles) and the acceleration ``(a, eta)`` delivered over
+    ``[t_k, t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper
+    2, Sect. V) and the run's metrics ``peaks`` (:func:`_peaks_of`) updated.  Returns
+    ``(hint, finite, peaks, felt)``: ``finite`` is False (``peaks`` as they were) when the
+    state, the command or what the walker feels stopped being finite; ``felt`` is what
+    :func:`_record` records of the sample.
+
+    Scalars and tuples in, tuples out, and the recording a kernel of its own, called only
+    when there is a record: numba keeps an atomic reference count in and out on every array
+    a kernel takes, at every sample (its pruning of them fails on these kernels)."""
     hint = segment_at(seg, t, hint)
     intent = intention_values(seg, hint, t)
     cw = trig[2]
@@ -212,25 +229,29 @@ def _observe(t, s, trig, seg, hint, a, eta, metrics, limited):
     u_fwd = cw * vwx + sw * vwy
     u_lat = -sw * vwx + cw * vwy
     app = _m.apparent_acceleration_values(
-        s[_m.X], s[_m.Y], trig[0], trig[1], cw, sw, s[_m.OMEGA], a, eta, u_fwd, u_lat
+        x, y, trig[0], trig[1], cw, sw, w, a, eta, u_fwd, u_lat
     )
     acc_x = app[0] + app[2] + app[4]
     acc_y = app[1] + app[3] + app[5]
+    felt = (intent[2], vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y)
     # divergence: the state, the command and what the walker feels must stay finite
-    finite = (
-        math.isfinite(s[_m.X]) and math.isfinite(s[_m.Y]) and math.isfinite(s[_m.THETA])
-        and math.isfinite(s[_m.V]) and math.isfinite(s[_m.OMEGA]) and math.isfinite(a)
-        and math.isfinite(eta) and math.isfinite(acc_x) and math.isfinite(acc_y)
-    )  # fmt: skip
-    if finite:
-        metrics[MT_MAX_R] = _max_hypot(metrics[MT_MAX_R], s[_m.X], s[_m.Y])
-        metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
-        metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
-        metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
-        metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
-        metrics[MT_PEAK_APP] = _max_hypot(metrics[MT_PEAK_APP], acc_x, acc_y)
-        metrics[MT_LIMITED] += limited
-    return hint, finite, (intent[2], vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y)
+    if not (
+        math.isfinite(x) and math.isfinite(y) and math.isfinite(th) and math.isfinite(v)
+        and math.isfinite(w) and math.isfinite(a) and math.isfinite(eta)
+        and math.isfinite(acc_x) and math.isfinite(acc_y)
+    ):  # fmt: skip
+        return hint, False, peaks, felt
+    max_r, pk_v, pk_w, pk_a, pk_eta, pk_app, n_limited = peaks
+    peaks = (
+        _max_hypot(max_r, x, y),
+        max(pk_v, abs(v)),
+        max(pk_w, abs(w)),
+        max(pk_a, abs(a)),
+        max(pk_eta, abs(eta)),
+        _max_hypot(pk_app, acc_x, acc_y),
+        n_limited + limited,
+    )
+    return hint, True, peaks, felt
 
 
 @kernel
@@ -314,6 +335,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         _set_trig(s, trig)
         hint_io[0] = 0
     hint = hint_io[0]
+    peaks = _peaks_of(metrics)  # in registers during the run, written back at its end
     jk = k_begin % nbuf  # the ring's slot of t_k, advanced without an integer division
     for k in range(k_begin, k_end):
         t = k * dt
@@ -327,6 +349,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
             mbuf[jk, _k.M_W] = s[_m.OMEGA]
             if k >= delay:
                 if _k.controller_step(p, c, mbuf[jd], out) != _k.STATUS_OK:
+                    _set_peaks(metrics, peaks)
                     metrics[MT_STATUS] = STATUS_SINGULAR
                     metrics[MT_SAMPLES] = k
                     return k
@@ -357,8 +380,10 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         else:
             xm = math.nan  # none yet, or (stepped from Python) filled in by the caller
             ym = math.nan
-        hint, finite, felt = _observe(t, s, trig, seg, hint, a, eta, metrics, 0.0)
+        hint, finite, peaks, felt = _observe(t, s[_m.X], s[_m.Y], s[_m.THETA], s[_m.V],
+                                             s[_m.OMEGA], trig, seg, hint, a, eta, peaks, 0.0)
         if not finite:
+            _set_peaks(metrics, peaks)
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
             hint_io[0] = hint
@@ -371,6 +396,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
                                   hint)  # fmt: skip
         jk = jd
     hint_io[0] = hint
+    _set_peaks(metrics, peaks)
     metrics[MT_SAMPLES] = k_end
     return -1
 
@@ -606,7 +632,10 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
         ws[W_V_SENT] = v_sent
         ws[W_W_SENT] = w_sent
         # 4. what the walker feels and the record, then the plant to t_(k+1)
-        hint, finite, felt = _observe(t, s, trig, seg, hint, a, eta, metrics, limited)
+        hint, finite, peaks, felt = _observe(t, s[_m.X], s[_m.Y], s[_m.THETA], s[_m.V],
+                                             s[_m.OMEGA], trig, seg, hint, a, eta,
+                                             _peaks_of(metrics), limited)  # fmt: skip
+        _set_peaks(metrics, peaks)
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
