@@ -774,8 +774,8 @@ def _batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay, metri
     :func:`_in_threads`); records into ``rec_all[rec_start[i]:]`` when it has rows.
 
     A run works on copies of its rows of ``C``, ``S`` and ``metrics``, written back at its
-    end: the rows of neighbouring runs share cache lines, and the threads take the runs
-    interleaved, so writing the rows in place every sample made the cores fight over them."""
+    end: the rows of neighbouring runs share cache lines, and where two threads run
+    neighbours, writing the rows in place every sample makes the cores fight over them."""
     empty = np.empty((0, sel.shape[0]))
     for j in range(runs.shape[0]):
         i = runs[j]
@@ -824,18 +824,21 @@ def _plant_batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay,
 
 def _in_threads(kernel_fn: Any, n: int, *args: Any, private: tuple[int, ...] = ()) -> None:
     """Run ``kernel_fn(*args, runs)`` over the runs ``0 .. n-1`` on ``numba.get_num_threads()``
-    threads (``NUMBA_NUM_THREADS`` sets it), thread ``j`` taking runs ``j, j + T, j + 2T,
-    ...`` (interleaved: runs of different lengths spread evenly).  The kernel releases the
-    GIL; the runs are independent, so the result does not depend on the thread count.
+    threads (``NUMBA_NUM_THREADS`` sets it).  The runs are cut into chunks of consecutive
+    runs that the threads take one after the other as they become free (dynamic scheduling:
+    on a shared machine a core that other work slows down takes fewer chunks, instead of
+    holding back the end of the call).  The kernel releases the GIL; the runs are
+    independent, so the result does not depend on the thread count or the schedule.
 
     The arrays at the positions ``private`` of ``args`` (inputs the kernel only reads) are
-    copied for each thread, with their flags: numba counts the references to an array
+    copied once for each thread, with their flags: numba counts the references to an array
     (an atomic add on its header) at every call of a kernel that takes it, several times
     per sample, and threads sharing one header fight over its cache line."""
     threads = max(1, min(int(numba.get_num_threads()), n))
     if threads == 1:
         kernel_fn(*args, np.arange(n, dtype=np.int64))
         return
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     def own(a: np.ndarray) -> np.ndarray:
@@ -843,13 +846,17 @@ def _in_threads(kernel_fn: Any, n: int, *args: Any, private: tuple[int, ...] = (
         c.flags.writeable = a.flags.writeable
         return c
 
-    def share(j: int) -> None:
-        mine = [own(a) if i in private and isinstance(a, np.ndarray) else a
-                for i, a in enumerate(args)]
-        kernel_fn(*mine, np.arange(j, n, threads, dtype=np.int64))
+    chunk = max(1, min(64, n // (8 * threads)))  # >= 8 chunks per thread, <= 64 runs each
+    mine = threading.local()
+
+    def part(lo: int) -> None:
+        if not hasattr(mine, "args"):
+            mine.args = [own(a) if i in private and isinstance(a, np.ndarray) else a
+                         for i, a in enumerate(args)]  # fmt: skip
+        kernel_fn(*mine.args, np.arange(lo, min(n, lo + chunk), dtype=np.int64))
 
     with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(share, range(threads)))  # re-raises what a thread raised
+        list(pool.map(part, range(0, n, chunk)))  # re-raises what a thread raised
 
 
 # --- public API ---------------------------------------------------------------------------------
@@ -1173,7 +1180,10 @@ def _check_seed(seed: object) -> int:
 
 
 def _check_step_controller(controller: object) -> None:
-    if not isinstance(controller, StepController):
+    # a Controller is a StepController; the protocol check (70 us: typing walks the
+    # protocol's members) is for the others -- on a batch of 10 000 Controllers it took
+    # a tenth of the call
+    if not isinstance(controller, Controller) and not isinstance(controller, StepController):
         raise TypeError(
             f"controller must be a Controller or a StepController (initial_state, step, "
             f"rate_hz, dt_s, level, describe), got {type(controller).__name__}"
