@@ -49,8 +49,7 @@ from cybercarpet.walker import (
     T0,
     Walker,
     absolute_velocity_cs,
-    intention_at,
-    intention_of,
+    intention_values,
     segment_at,
 )
 
@@ -79,16 +78,32 @@ STATUS_RAN, STATUS_SINGULAR, STATUS_DIVERGED = 0.0, 1.0, 2.0
 
 
 @kernel
-def _stage(seg, i_seg, t, s, s0, trig, a, eta, intent, ds):
-    """Evaluate the plant's right-hand side at stage state ``s`` (time ``t``, walker segment
-    ``i_seg``), with the trigonometric functions rotated from those of the step's start
-    state ``s0``."""
-    intention_of(seg, i_seg, t, intent)
-    cth, sth = _m.rotate_cs(trig[0], trig[1], s[_m.THETA] - s0[_m.THETA])
-    cw, sw = _m.rotate_cs(trig[2], trig[3], s[_m.THETA_W] - s0[_m.THETA_W])
-    cp, sp = _m.rotate_cs(trig[4], trig[5], s[_m.PHI] - s0[_m.PHI])
+def _stage(seg, i_seg, t, q, a, eta, cth, sth, cw, sw, cp, sp):
+    """The plant's right-hand side at stage state ``q`` (a tuple in the layout of
+    :mod:`cybercarpet.model`; time ``t``, walker segment ``i_seg``), given the cosines and
+    sines of its theta, theta_w and phi."""
+    intent = intention_values(seg, i_seg, t)
     vwx, vwy = absolute_velocity_cs(intent, cw, sw, cp, sp)
-    _m.derivative_cs(s, cth, sth, a, eta, vwx, vwy, intent[2], ds)
+    return _m.derivative_values(q, cth, sth, a, eta, vwx, vwy, intent[2])
+
+
+@kernel
+def _rotated_stage(seg, i_seg, t, q, s, tr, a, eta):
+    """:func:`_stage` at ``q``, with the cosines and sines rotated from those of the step's
+    start state ``s`` (``tr``: cos/sin of its theta, theta_w, phi) by the increments."""
+    cth, sth = _m.rotate_cs(tr[0], tr[1], q[_m.THETA] - s[_m.THETA])
+    cw, sw = _m.rotate_cs(tr[2], tr[3], q[_m.THETA_W] - s[_m.THETA_W])
+    cp, sp = _m.rotate_cs(tr[4], tr[5], q[_m.PHI] - s[_m.PHI])
+    return _stage(seg, i_seg, t, q, a, eta, cth, sth, cw, sw, cp, sp)
+
+
+@kernel
+def _axpy(s, c, k):
+    """``s + c k`` for two 9-tuples (an RK4 stage state)."""
+    return (
+        s[0] + c * k[0], s[1] + c * k[1], s[2] + c * k[2], s[3] + c * k[3], s[4] + c * k[4],
+        s[5] + c * k[5], s[6] + c * k[6], s[7] + c * k[7], s[8] + c * k[8],
+    )  # fmt: skip
 
 
 @kernel
@@ -103,41 +118,51 @@ def _set_trig(s, trig):
 
 
 @kernel
-def _rk4(seg, i_seg, t, h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp):
+def _rk4(seg, i_seg, t, h, s, trig, a, eta):
     """One classical Runge-Kutta step of the held-input plant from ``t`` to ``t + h``, within
     walker segment ``i_seg``; ``trig`` holds the cosines and sines of ``s`` on entry and is
-    updated on exit."""
-    n = s.shape[0]
-    _stage(seg, i_seg, t, s, s, trig, a, eta, intent, k1)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k1[i]
-    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k2)
-    for i in range(n):
-        tmp[i] = s[i] + 0.5 * h * k2[i]
-    _stage(seg, i_seg, t + 0.5 * h, tmp, s, trig, a, eta, intent, k3)
-    for i in range(n):
-        tmp[i] = s[i] + h * k3[i]
-    _stage(seg, i_seg, t + h, tmp, s, trig, a, eta, intent, k4)
-    for i in range(n):
-        s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    updated on exit.
+
+    The stages live in tuples, i.e. in registers: written through arrays, every store of a
+    stage would force the compiler to reload the others (it cannot tell the arrays apart),
+    which cost a third of the batch's time."""
+    s0 = (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8])
+    tr = (trig[0], trig[1], trig[2], trig[3], trig[4], trig[5])
+    hh = 0.5 * h
+    # stage 1 at s itself: its cosines and sines are tr (a rotation by 0 is the identity)
+    k1 = _stage(seg, i_seg, t, s0, a, eta, tr[0], tr[1], tr[2], tr[3], tr[4], tr[5])
+    k2 = _rotated_stage(seg, i_seg, t + hh, _axpy(s0, hh, k1), s0, tr, a, eta)
+    k3 = _rotated_stage(seg, i_seg, t + hh, _axpy(s0, hh, k2), s0, tr, a, eta)
+    k4 = _rotated_stage(seg, i_seg, t + h, _axpy(s0, h, k3), s0, tr, a, eta)
+    d = _increment(h / 6.0, k1, k2, k3, k4)
+    (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8]) = (
+        s0[0] + d[0], s0[1] + d[1], s0[2] + d[2], s0[3] + d[3], s0[4] + d[4], s0[5] + d[5],
+        s0[6] + d[6], s0[7] + d[7], s0[8] + d[8],
+    )  # fmt: skip
     # rotate the cosines and sines by the step's increments (exact series, see rotate_cs)
-    trig[0], trig[1] = _m.rotate_cs(
-        trig[0],
-        trig[1],
-        h / 6.0 * (k1[_m.THETA] + 2.0 * k2[_m.THETA] + 2.0 * k3[_m.THETA] + k4[_m.THETA]),
-    )
-    trig[2], trig[3] = _m.rotate_cs(
-        trig[2],
-        trig[3],
-        h / 6.0 * (k1[_m.THETA_W] + 2.0 * k2[_m.THETA_W] + 2.0 * k3[_m.THETA_W] + k4[_m.THETA_W]),
-    )
-    trig[4], trig[5] = _m.rotate_cs(
-        trig[4], trig[5], h / 6.0 * (k1[_m.PHI] + 2.0 * k2[_m.PHI] + 2.0 * k3[_m.PHI] + k4[_m.PHI])
+    trig[0], trig[1] = _m.rotate_cs(tr[0], tr[1], d[_m.THETA])
+    trig[2], trig[3] = _m.rotate_cs(tr[2], tr[3], d[_m.THETA_W])
+    trig[4], trig[5] = _m.rotate_cs(tr[4], tr[5], d[_m.PHI])
+
+
+@kernel
+def _increment(h6, k1, k2, k3, k4):
+    """The RK4 increment ``h / 6 (k1 + 2 k2 + 2 k3 + k4)`` of 9-tuples (``h6 = h / 6``)."""
+    return (
+        h6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+        h6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+        h6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+        h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+        h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+        h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]),
+        h6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6]),
+        h6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7]),
+        h6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8]),
     )
 
 
 @kernel
-def _integrate(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
+def _integrate(seg, t0, t1, s, trig, a, eta, hint):
     """Integrate from ``t0`` to ``t1`` with one RK4 step, split at any walker-segment
     boundary inside the interval (the intention is smooth within a segment, so every
     piece keeps RK4's fourth order).  Returns the segment hint for the next call."""
@@ -148,93 +173,134 @@ def _integrate(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint):
         hint = segment_at(seg, t + eps, hint)
         t_next = seg[hint + 1, T0] if hint + 1 < n else math.inf
         if t_next < t1 - eps:
-            _rk4(seg, hint, t, t_next - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            _rk4(seg, hint, t, t_next - t, s, trig, a, eta)
             t = t_next
         else:
-            _rk4(seg, hint, t, t1 - t, s, trig, a, eta, intent, k1, k2, k3, k4, tmp)
+            _rk4(seg, hint, t, t1 - t, s, trig, a, eta)
             return hint
 
 
 @kernel
-def _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics, rec, sel, row, v_sp,
-             w_sp, limited, x_meas, y_meas):  # fmt: skip
-    """What sample ``k`` shows, with the acceleration ``(a, eta)`` delivered over ``[t_k,
-    t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper 2, Sect.
-    V), the run's metrics and, if ``rec`` has rows, row ``k`` of the channels ``sel`` (indices
-    into :data:`CHANNELS`; ``row`` is scratch of ``N_CHANNELS``).  Returns ``(hint,
-    finite)``: ``finite`` is False (nothing recorded) when the state, the command or what the
-    walker feels stopped being finite."""
-    hint = intention_at(seg, t, intent, hint)
+def _max_hypot(m, x, y):
+    """``max(m, hypot(x, y))`` for ``m >= 0`` and finite ``x, y``, exactly, calling
+    ``hypot`` (a tenth of a batch's time when called every sample) only where it can exceed
+    ``m``: ``x^2 + y^2`` in floating point is within a few ulp of the true square, so below
+    ``m^2 (1 - 1e-12)`` the rounded ``hypot`` cannot exceed ``m``.  For ``m < 1e-150`` (where
+    the squares may underflow) it is always called; where ``m^2`` overflows, ``x^2 + y^2``
+    overflows first if ``hypot(x, y) > m``."""
+    if m < 1e-150 or x * x + y * y >= m * m * (1.0 - 1e-12):
+        return max(m, math.hypot(x, y))
+    return m
+
+
+@kernel
+def _peaks_of(metrics):
+    """The metrics :func:`_observe` updates, as a tuple: ``metrics[MT_MAX_R:MT_PEAK_APP +
+    1]`` and ``metrics[MT_LIMITED]``."""
+    return (metrics[MT_MAX_R], metrics[MT_PEAK_V], metrics[MT_PEAK_W], metrics[MT_PEAK_A],
+            metrics[MT_PEAK_ETA], metrics[MT_PEAK_APP], metrics[MT_LIMITED])  # fmt: skip
+
+
+@kernel
+def _set_peaks(metrics, peaks):
+    """Write the tuple of :func:`_peaks_of` back into ``metrics``."""
+    (metrics[MT_MAX_R], metrics[MT_PEAK_V], metrics[MT_PEAK_W], metrics[MT_PEAK_A],
+     metrics[MT_PEAK_ETA], metrics[MT_PEAK_APP], metrics[MT_LIMITED]) = peaks  # fmt: skip
+
+
+@kernel
+def _observe(t, x, y, th, v, w, trig, seg, hint, a, eta, peaks, limited):
+    """What sample ``t_k`` shows, state ``(x, y, theta, v, omega)`` at ``t_k`` (``trig`` the
+    cosines and sines of its angles) and the acceleration ``(a, eta)`` delivered over
+    ``[t_k, t_(k+1))``: the walker's intention at ``t_k``, the apparent accelerations (paper
+    2, Sect. V) and the run's metrics ``peaks`` (:func:`_peaks_of`) updated.  Returns
+    ``(hint, finite, peaks, felt)``: ``finite`` is False (``peaks`` as they were) when the
+    state, the command or what the walker feels stopped being finite; ``felt`` is what
+    :func:`_record` records of the sample.
+
+    Scalars and tuples in, tuples out, and the recording a kernel of its own, called only
+    when there is a record: numba keeps an atomic reference count in and out on every array
+    a kernel takes, at every sample (its pruning of them fails on these kernels)."""
+    hint = segment_at(seg, t, hint)
+    intent = intention_values(seg, hint, t)
     cw = trig[2]
     sw = trig[3]
     vwx, vwy = absolute_velocity_cs(intent, cw, sw, trig[4], trig[5])
     u_fwd = cw * vwx + sw * vwy
     u_lat = -sw * vwx + cw * vwy
-    _m.apparent_acceleration_cs(
-        s[_m.X], s[_m.Y], trig[0], trig[1], cw, sw, s[_m.OMEGA], a, eta, u_fwd, u_lat, app
+    app = _m.apparent_acceleration_values(
+        x, y, trig[0], trig[1], cw, sw, w, a, eta, u_fwd, u_lat
     )
     acc_x = app[0] + app[2] + app[4]
     acc_y = app[1] + app[3] + app[5]
+    felt = (intent[2], vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y)
     # divergence: the state, the command and what the walker feels must stay finite
     if not (
-        math.isfinite(s[_m.X]) and math.isfinite(s[_m.Y]) and math.isfinite(s[_m.THETA])
-        and math.isfinite(s[_m.V]) and math.isfinite(s[_m.OMEGA]) and math.isfinite(a)
-        and math.isfinite(eta) and math.isfinite(acc_x) and math.isfinite(acc_y)
+        math.isfinite(x) and math.isfinite(y) and math.isfinite(th) and math.isfinite(v)
+        and math.isfinite(w) and math.isfinite(a) and math.isfinite(eta)
+        and math.isfinite(acc_x) and math.isfinite(acc_y)
     ):  # fmt: skip
-        return hint, False
-    # metrics
-    r = math.hypot(s[_m.X], s[_m.Y])
-    metrics[MT_MAX_R] = max(metrics[MT_MAX_R], r)
-    metrics[MT_PEAK_V] = max(metrics[MT_PEAK_V], abs(s[_m.V]))
-    metrics[MT_PEAK_W] = max(metrics[MT_PEAK_W], abs(s[_m.OMEGA]))
-    metrics[MT_PEAK_A] = max(metrics[MT_PEAK_A], abs(a))
-    metrics[MT_PEAK_ETA] = max(metrics[MT_PEAK_ETA], abs(eta))
-    metrics[MT_PEAK_APP] = max(metrics[MT_PEAK_APP], math.hypot(acc_x, acc_y))
-    metrics[MT_LIMITED] += limited
-    if rec.shape[0] > 0:
-        vx, vy, vh = _m.virtual_pose(s)
-        row[0] = t
-        row[1] = s[_m.X]
-        row[2] = s[_m.Y]
-        row[3] = s[_m.THETA]
-        row[4] = s[_m.THETA_W]
-        row[5] = s[_m.V]
-        row[6] = s[_m.OMEGA]
-        row[7] = a
-        row[8] = eta
-        row[9] = out[_k.O_VREF]
-        row[10] = out[_k.O_WREF]
-        row[11] = out[_k.O_VFB]
-        row[12] = out[_k.O_WFB]
-        row[13] = out[_k.O_VFF]
-        row[14] = out[_k.O_WFF]
-        row[15] = out[_k.O_VHX]
-        row[16] = out[_k.O_VHY]
-        row[17] = vwx
-        row[18] = vwy
-        row[19] = intent[2]
-        row[20] = u_fwd
-        row[21] = u_lat
-        row[22] = vx
-        row[23] = vy
-        row[24] = vh
-        row[25] = out[_k.O_DZ]
-        for i in range(6):
-            row[26 + i] = app[i]
-        row[32] = acc_x
-        row[33] = acc_y
-        row[34] = s[_m.OX]
-        row[35] = s[_m.OY]
-        row[36] = s[_m.PHI]
-        row[37] = v_sp
-        row[38] = w_sp
-        row[39] = limited
-        row[40] = x_meas
-        row[41] = y_meas
-        dst = rec[k]
-        for i in range(sel.shape[0]):
-            dst[i] = row[sel[i]]
-    return hint, True
+        return hint, False, peaks, felt
+    max_r, pk_v, pk_w, pk_a, pk_eta, pk_app, n_limited = peaks
+    peaks = (
+        _max_hypot(max_r, x, y),
+        max(pk_v, abs(v)),
+        max(pk_w, abs(w)),
+        max(pk_a, abs(a)),
+        max(pk_eta, abs(eta)),
+        _max_hypot(pk_app, acc_x, acc_y),
+        n_limited + limited,
+    )
+    return hint, True, peaks, felt
+
+
+@kernel
+def _record(k, t, s, out, felt, a, eta, v_sp, w_sp, limited, x_meas, y_meas, rec, sel, row):
+    """Row ``k`` of ``rec``: the channels ``sel`` (indices into :data:`CHANNELS`) of sample
+    ``t_k``, ``felt`` as :func:`_observe` returned it (``row`` is scratch of
+    ``N_CHANNELS``)."""
+    omega_w, vwx, vwy, u_fwd, u_lat, app, acc_x, acc_y = felt
+    vx, vy, vh = _m.virtual_pose(s)
+    row[0] = t
+    row[1] = s[_m.X]
+    row[2] = s[_m.Y]
+    row[3] = s[_m.THETA]
+    row[4] = s[_m.THETA_W]
+    row[5] = s[_m.V]
+    row[6] = s[_m.OMEGA]
+    row[7] = a
+    row[8] = eta
+    row[9] = out[_k.O_VREF]
+    row[10] = out[_k.O_WREF]
+    row[11] = out[_k.O_VFB]
+    row[12] = out[_k.O_WFB]
+    row[13] = out[_k.O_VFF]
+    row[14] = out[_k.O_WFF]
+    row[15] = out[_k.O_VHX]
+    row[16] = out[_k.O_VHY]
+    row[17] = vwx
+    row[18] = vwy
+    row[19] = omega_w
+    row[20] = u_fwd
+    row[21] = u_lat
+    row[22] = vx
+    row[23] = vy
+    row[24] = vh
+    row[25] = out[_k.O_DZ]
+    row[26], row[27], row[28], row[29], row[30], row[31] = app
+    row[32] = acc_x
+    row[33] = acc_y
+    row[34] = s[_m.OX]
+    row[35] = s[_m.OY]
+    row[36] = s[_m.PHI]
+    row[37] = v_sp
+    row[38] = w_sp
+    row[39] = limited
+    row[40] = x_meas
+    row[41] = y_meas
+    dst = rec[k]
+    for i in range(sel.shape[0]):
+        dst[i] = row[sel[i]]
 
 
 @loop_kernel
@@ -261,14 +327,7 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
     nbuf = delay + 1  # ring of the last delay + 1 measurements (sampling rule, step 2)
     mbuf = np.empty((nbuf, _k.N_MEAS))
     out = np.empty(_k.N_OUT)
-    intent = np.empty(5)
-    app = np.empty(6)
     row = np.empty(N_CHANNELS)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     compiled = given.shape[0] != _k.N_OUT
     if not compiled:
         out = given
@@ -276,18 +335,21 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
         _set_trig(s, trig)
         hint_io[0] = 0
     hint = hint_io[0]
+    peaks = _peaks_of(metrics)  # in registers during the run, written back at its end
+    jk = k_begin % nbuf  # the ring's slot of t_k, advanced without an integer division
     for k in range(k_begin, k_end):
         t = k * dt
+        jd = jk + 1 if jk + 1 < nbuf else 0  # the slot of t_(k - delay): (k - delay) % nbuf
         if compiled:
-            j = k % nbuf
-            mbuf[j, _k.M_T] = t
-            mbuf[j, _k.M_X] = s[_m.X]
-            mbuf[j, _k.M_Y] = s[_m.Y]
-            mbuf[j, _k.M_TH] = s[_m.THETA]
-            mbuf[j, _k.M_V] = s[_m.V]
-            mbuf[j, _k.M_W] = s[_m.OMEGA]
+            mbuf[jk, _k.M_T] = t
+            mbuf[jk, _k.M_X] = s[_m.X]
+            mbuf[jk, _k.M_Y] = s[_m.Y]
+            mbuf[jk, _k.M_TH] = s[_m.THETA]
+            mbuf[jk, _k.M_V] = s[_m.V]
+            mbuf[jk, _k.M_W] = s[_m.OMEGA]
             if k >= delay:
-                if _k.controller_step(p, c, mbuf[(k - delay) % nbuf], out) != _k.STATUS_OK:
+                if _k.controller_step(p, c, mbuf[jd], out) != _k.STATUS_OK:
+                    _set_peaks(metrics, peaks)
                     metrics[MT_STATUS] = STATUS_SINGULAR
                     metrics[MT_SAMPLES] = k
                     return k
@@ -313,25 +375,28 @@ def _closed_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig
             v_sp = s[_m.V] + a * dt  # sampling rule, step 5
             w_sp = s[_m.OMEGA] + eta * dt
         if compiled and k >= delay:
-            xm = mbuf[(k - delay) % nbuf, _k.M_X]
-            ym = mbuf[(k - delay) % nbuf, _k.M_Y]
+            xm = mbuf[jd, _k.M_X]
+            ym = mbuf[jd, _k.M_Y]
         else:
             xm = math.nan  # none yet, or (stepped from Python) filled in by the caller
             ym = math.nan
-        hint, finite = _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics,
-                                rec, sel, row, v_sp, w_sp, 0.0, xm, ym)  # fmt: skip
+        hint, finite, peaks, felt = _observe(t, s[_m.X], s[_m.Y], s[_m.THETA], s[_m.V],
+                                             s[_m.OMEGA], trig, seg, hint, a, eta, peaks, 0.0)
         if not finite:
+            _set_peaks(metrics, peaks)
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
             hint_io[0] = hint
             return k
+        if rec.shape[0] > 0:
+            _record(k, t, s, out, felt, a, eta, v_sp, w_sp, 0.0, xm, ym, rec, sel, row)
         if k < n_steps:
             for j in range(substeps):
-                hint = _integrate(
-                    seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant, intent,
-                    k1, k2, k3, k4, tmp, hint,
-                )  # fmt: skip
+                hint = _integrate(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant,
+                                  hint)  # fmt: skip
+        jk = jd
     hint_io[0] = hint
+    _set_peaks(metrics, peaks)
     metrics[MT_SAMPLES] = k_end
     return -1
 
@@ -380,8 +445,7 @@ def _capture_at(t, eps, s, trig, sp, draws, cap, ws):
 
 
 @kernel
-def _integrate_sensed(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint, sp,
-                      draws, cap, ws):  # fmt: skip
+def _integrate_sensed(seg, t0, t1, s, trig, a, eta, hint, sp, draws, cap, ws):
     """:func:`_integrate` from ``t0`` to ``t1``, split at every tracker instant ``tau_j`` in
     between, where the sample is taken (the pieces keep RK4's order, as the walker-segment
     splits do).  Instants within ``1e-9`` of the step of ``t1`` are left to the next cycle's
@@ -398,7 +462,7 @@ def _integrate_sensed(seg, t0, t1, s, trig, a, eta, intent, k1, k2, k3, k4, tmp,
             continue
         # one call site of _integrate: each inlined copy costs compile time
         t_end = tau if tau < t1 - eps else t1
-        hint = _integrate(seg, t, t_end, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint)
+        hint = _integrate(seg, t, t_end, s, trig, a, eta, hint)
         t = t_end
         if t_end == t1:
             ws[W_JNEXT] = j
@@ -488,14 +552,7 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
     nd = spring.shape[0]
     dead = nd - 1
     out = np.empty(_k.N_OUT)
-    intent = np.empty(5)
-    app = np.empty(6)
     row = np.empty(N_CHANNELS)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     if phase == PH_ACT:
         out = given
     if k_begin == 0 and phase != PH_ACT:
@@ -575,19 +632,21 @@ def _plant_loop(p, c, s, seg, n_steps, substeps, delay, rec, sel, metrics, trig,
         ws[W_V_SENT] = v_sent
         ws[W_W_SENT] = w_sent
         # 4. what the walker feels and the record, then the plant to t_(k+1)
-        hint, finite = _observe(k, t, s, trig, seg, intent, app, hint, a, eta, out, metrics,
-                                rec, sel, row, v_sent, w_sent, limited, xm, ym)  # fmt: skip
+        hint, finite, peaks, felt = _observe(t, s[_m.X], s[_m.Y], s[_m.THETA], s[_m.V],
+                                             s[_m.OMEGA], trig, seg, hint, a, eta,
+                                             _peaks_of(metrics), limited)  # fmt: skip
+        _set_peaks(metrics, peaks)
         if not finite:
             metrics[MT_STATUS] = STATUS_DIVERGED
             metrics[MT_SAMPLES] = k
             hint_io[0] = hint
             return k
+        if rec.shape[0] > 0:
+            _record(k, t, s, out, felt, a, eta, v_sent, w_sent, limited, xm, ym, rec, sel, row)
         if k < n_steps:
             for j in range(substeps):
-                hint = _integrate_sensed(
-                    seg, t + j * h, t + (j + 1) * h, s, trig, a_plant, eta_plant, intent,
-                    k1, k2, k3, k4, tmp, hint, sp, draws, cap, ws,
-                )  # fmt: skip
+                hint = _integrate_sensed(seg, t + j * h, t + (j + 1) * h, s, trig, a_plant,
+                                         eta_plant, hint, sp, draws, cap, ws)  # fmt: skip
             if not ideal_drive:
                 s[_m.V] = _pd.clamp_velocity(s[_m.V], dp[_pd.DP_V_MAX])
                 s[_m.OMEGA] = _pd.clamp_velocity(s[_m.OMEGA], dp[_pd.DP_W_MAX])
@@ -712,20 +771,29 @@ def _python_loop(
 def _batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay, metrics, rec_all,
            rec_start, sel, runs):  # fmt: skip
     """The loops ``i`` in ``runs`` of an ideal-platform batch (one thread's share,
-    :func:`_in_threads`); records into ``rec_all[rec_start[i]:]`` when it has rows."""
+    :func:`_in_threads`); records into ``rec_all[rec_start[i]:]`` when it has rows.
+
+    A run works on copies of its rows of ``C``, ``S`` and ``metrics``, written back at its
+    end: the rows of neighbouring runs share cache lines, and where two threads run
+    neighbours, writing the rows in place every sample makes the cores fight over them."""
     empty = np.empty((0, sel.shape[0]))
     for j in range(runs.shape[0]):
         i = runs[j]
         seg = seg_all[seg_start[i] : seg_start[i] + seg_len[i]]
         n = n_steps[i]
         rec = rec_all[rec_start[i] : rec_start[i] + n + 1] if rec_all.shape[0] > 0 else empty
+        c = C[i].copy()
+        s = S[i].copy()
+        mt = metrics[i].copy()
         # the argument types of a single run's call from Python (read-only parameters and
         # walker table, see simulate_batch; ints that are no literals): the loop compiled
         # for single runs serves the batch too, one compile instead of two
         k0 = n - n
-        _closed_loop(P[i], C[i], S[i], seg, n, substeps, delay, rec, sel, metrics[i],
-                     np.empty(6), np.zeros(1, dtype=np.int64), k0, n + 1,
-                     np.empty(0))  # fmt: skip
+        _closed_loop(P[i], c, s, seg, n, substeps, delay, rec, sel, mt, np.empty(6),
+                     np.zeros(1, dtype=np.int64), k0, n + 1, np.empty(0))  # fmt: skip
+        C[i] = c
+        S[i] = s
+        metrics[i] = mt
 
 
 @batch_kernel
@@ -754,22 +822,41 @@ def _plant_batch(P, C, S, seg_all, seg_start, seg_len, n_steps, substeps, delay,
                     mout)  # fmt: skip
 
 
-def _in_threads(kernel_fn: Any, n: int, *args: Any) -> None:
+def _in_threads(kernel_fn: Any, n: int, *args: Any, private: tuple[int, ...] = ()) -> None:
     """Run ``kernel_fn(*args, runs)`` over the runs ``0 .. n-1`` on ``numba.get_num_threads()``
-    threads (``NUMBA_NUM_THREADS`` sets it), thread ``j`` taking runs ``j, j + T, j + 2T,
-    ...`` (interleaved: runs of different lengths spread evenly).  The kernel releases the
-    GIL; the runs are independent, so the result does not depend on the thread count."""
+    threads (``NUMBA_NUM_THREADS`` sets it).  The runs are cut into chunks of consecutive
+    runs that the threads take one after the other as they become free (dynamic scheduling:
+    on a shared machine a core that other work slows down takes fewer chunks, instead of
+    holding back the end of the call).  The kernel releases the GIL; the runs are
+    independent, so the result does not depend on the thread count or the schedule.
+
+    The arrays at the positions ``private`` of ``args`` (inputs the kernel only reads) are
+    copied once for each thread, with their flags: numba counts the references to an array
+    (an atomic add on its header) at every call of a kernel that takes it, several times
+    per sample, and threads sharing one header fight over its cache line."""
     threads = max(1, min(int(numba.get_num_threads()), n))
     if threads == 1:
         kernel_fn(*args, np.arange(n, dtype=np.int64))
         return
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
-    def share(j: int) -> None:
-        kernel_fn(*args, np.arange(j, n, threads, dtype=np.int64))
+    def own(a: np.ndarray) -> np.ndarray:
+        c = a.copy()
+        c.flags.writeable = a.flags.writeable
+        return c
+
+    chunk = max(1, min(64, n // (8 * threads)))  # >= 8 chunks per thread, <= 64 runs each
+    mine = threading.local()
+
+    def part(lo: int) -> None:
+        if not hasattr(mine, "args"):
+            mine.args = [own(a) if i in private and isinstance(a, np.ndarray) else a
+                         for i, a in enumerate(args)]  # fmt: skip
+        kernel_fn(*mine.args, np.arange(lo, min(n, lo + chunk), dtype=np.int64))
 
     with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(share, range(threads)))  # re-raises what a thread raised
+        list(pool.map(part, range(0, n, chunk)))  # re-raises what a thread raised
 
 
 # --- public API ---------------------------------------------------------------------------------
@@ -1093,7 +1180,10 @@ def _check_seed(seed: object) -> int:
 
 
 def _check_step_controller(controller: object) -> None:
-    if not isinstance(controller, StepController):
+    # a Controller is a StepController; the protocol check (70 us: typing walks the
+    # protocol's members) is for the others -- on a batch of 10 000 Controllers it took
+    # a tenth of the call
+    if not isinstance(controller, Controller) and not isinstance(controller, StepController):
         raise TypeError(
             f"controller must be a Controller or a StepController (initial_state, step, "
             f"rate_hz, dt_s, level, describe), got {type(controller).__name__}"
@@ -1279,7 +1369,7 @@ def simulate_batch(
     dt = 1.0 / rate
     if profile.ideal:
         _in_threads(_batch, n, P, C, S, seg_all, seg_start, seg_len, steps, sub, delay,
-                    metrics, rec_all, rec_start, sel_arr)  # fmt: skip
+                    metrics, rec_all, rec_start, sel_arr, private=(0, 3, 12))  # fmt: skip
     else:
         for lo in range(0, n, BATCH_CHUNK):  # the draws of one chunk in memory at a time
             hi = min(n, lo + BATCH_CHUNK)
@@ -1294,7 +1384,7 @@ def simulate_batch(
                 P[lo:hi], C[lo:hi], S[lo:hi], seg_all, seg_start[lo:hi], seg_len[lo:hi],
                 steps[lo:hi], sub, delay, metrics[lo:hi], sub_rec, rec_start[lo:hi], sel_arr,
                 r0.dp, r0.ideal_drive, r0.sp, np.concatenate([r.draws for r in rigs]),
-                draws_start, draws_len, r0.n_ring, r0.dead,
+                draws_start, draws_len, r0.n_ring, r0.dead, private=(0, 3, 12, 13, 15, 16),
             )  # fmt: skip
     records = None
     if sel is not None:
@@ -1384,19 +1474,11 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
 
 @loop_kernel
 def _plant_advance(s, seg, t0, t1, a, eta, substeps, hint):
-    intent = np.empty(5)
-    k1 = np.empty(_m.N_STATE)
-    k2 = np.empty(_m.N_STATE)
-    k3 = np.empty(_m.N_STATE)
-    k4 = np.empty(_m.N_STATE)
-    tmp = np.empty(_m.N_STATE)
     trig = np.empty(6)
     _set_trig(s, trig)
     h = (t1 - t0) / substeps
     for j in range(substeps):
-        hint = _integrate(
-            seg, t0 + j * h, t0 + (j + 1) * h, s, trig, a, eta, intent, k1, k2, k3, k4, tmp, hint
-        )
+        hint = _integrate(seg, t0 + j * h, t0 + (j + 1) * h, s, trig, a, eta, hint)
     return hint
 
 
