@@ -39,8 +39,8 @@ derives from the study's seed, the walk and the repetition."""
 
 _EPILOG = """\
 Executors:
-  (default)         this machine: the batch simulator's threads over every core for the
-                    papers' laws, a process per core for standalone laws (perceptual, mpc)
+  (default)         this machine: a process per core (--workers), each running whole
+                    chunks on one thread; one chunk runs in this process
   --dask local      a Dask LocalCluster of --workers processes on the loopback address
   --dask ADDRESS    a running Dask scheduler, e.g. tcp://10.0.0.5:8786 (docs/studies.md:
                     starting a scheduler and workers on several machines)
@@ -70,14 +70,15 @@ def add_sweep(subparsers: Any, common: argparse.ArgumentParser) -> None:
                    help="run on a Dask distributed cluster: 'local' starts a LocalCluster "
                    "on this machine, an address connects to a running scheduler")
     p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="processes (local standalone laws, or --dask local's workers; "
-                   "default: one per core)")
+                   help="processes here, or --dask local's workers (default: one per core)")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object with what was done instead of the summary")
     p.set_defaults(func=cmd_sweep)
 
 
 def _fmt_s(seconds: float) -> str:
+    if seconds < 10:
+        return f"{seconds:.1f} s"
     if seconds < 90:
         return f"{seconds:.0f} s"
     if seconds < 5400:

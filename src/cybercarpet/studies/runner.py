@@ -290,9 +290,13 @@ def _warm(study: Study, chunk: Chunk) -> None:
 
 
 class LocalExecutor:
-    """This machine: a compiled law's chunks run here, one after another, each on the batch
-    simulator's threads over every core; a standalone law's chunks run across ``workers``
-    processes (default: one per core)."""
+    """This machine: with several chunks to run and ``workers`` > 1 (default: one per core),
+    every chunk runs in one of ``workers`` processes, each on one thread -- what a chunk
+    spends in Python (building its walkers and tracker draws, the metrics of every run) then
+    runs on every core too, not only the batch simulator's kernel (measured with
+    ``benchmarks/study_scale.py``: 1.7x the runs per second of chunks run here one after
+    another on the simulator's threads, for runs of 1 s).  A single chunk, or ``workers`` = 1,
+    runs here, on the batch simulator's threads over every core."""
 
     name = "local"
 
@@ -302,27 +306,20 @@ class LocalExecutor:
         self.workers = workers or os.cpu_count() or 1
 
     def map(self, study: Study, chunks: Sequence[Chunk]) -> Iterator[tuple[Chunk, Any]]:
-        compiled = [c for c in chunks if not c.standalone]
-        standalone = [c for c in chunks if c.standalone]
-        pool: ProcessPoolExecutor | None = None
-        pending: dict[Future[Any], Chunk] = {}
-        try:
-            if standalone:
-                if self.workers > 1:
-                    _warm(study, standalone[0])
-                    pool = ProcessPoolExecutor(self.workers)
-                    pending = {pool.submit(_run_chunk_job, (study, c, 1)): c
-                               for c in standalone}  # fmt: skip
-                else:
-                    compiled = [*compiled, *standalone]
-            for c in compiled:
+        if self.workers == 1 or len(chunks) <= 1:
+            for c in chunks:
                 yield c, run_chunk(study, c)
-                yield from self._ready(pending, block=False)
+            return
+        # the kernels compiled and loaded here once, before the workers fork and inherit them
+        for kind in {c.standalone: c for c in chunks}.values():
+            _warm(study, kind)
+        pool = ProcessPoolExecutor(min(self.workers, len(chunks)))
+        try:
+            pending = {pool.submit(_run_chunk_job, (study, c, 1)): c for c in chunks}
             while pending:
                 yield from self._ready(pending, block=True)
         finally:
-            if pool is not None:
-                pool.shutdown(wait=False, cancel_futures=True)
+            pool.shutdown(wait=False, cancel_futures=True)
 
     @staticmethod
     def _ready(pending: dict[Future[Any], Chunk], block: bool) -> Iterator[tuple[Chunk, Any]]:
@@ -462,20 +459,23 @@ class Rate:
 def calibrate(study: Study, seconds: tuple[float, float] = (1.0, 4.0)) -> dict[str, Rate]:
     """Each law's :class:`Rate`, measured here on a chunk of its first runs (16 for a
     compiled law, 2 for a standalone one) cut to each of ``seconds`` (after one run that
-    loads the kernels): the straight line through the two wall times.  A compiled law's
-    chunk runs on every core's threads, as the local executor runs it; a standalone law's
-    on one core (its chunks run a process per core).  The basis of :func:`estimate_s`."""
+    loads the kernels): the straight line through the two wall times, on one thread, as
+    the local executor's and a Dask cluster's workers run a chunk.  The basis of
+    :func:`estimate_s`."""
     out: dict[str, Rate] = {}
     all_runs = study.runs()
     for law in dict.fromkeys(c.law for c in study.controllers):
         standalone = next(c for c in study.controllers if c.law == law).standalone
         rs = tuple(r for r in all_runs if r.controller.law == law)[: 2 if standalone else 16]
         walls, sims = [], []
+        for d in seconds:  # the walkers built before the clock runs (cached per process)
+            for r in rs:
+                r.walk.walker(min(d, study.duration_s or d))
         for i, d in enumerate((seconds[0], *seconds)):
             d = min(d, study.duration_s or d)
             chunk = Chunk(0, rs, study.rate_hz, d, START)
             t = time.perf_counter()
-            run_chunk(study, chunk)
+            run_chunk(study, chunk, threads=1)
             if i:  # the first loads the kernels
                 walls.append(time.perf_counter() - t)
                 sims.append(sum(min(d, r.walk.walker(d).duration_s) for r in rs))
@@ -496,14 +496,14 @@ def simulated_seconds(study: Study) -> dict[str, float]:
 
 
 def estimate_s(study: Study, rates: dict[str, Rate], cores: int) -> float:
-    """Estimated wall time of ``study`` here from :func:`calibrate`'s rates: each chunk's
-    cost plus its simulated time at the law's rate; a compiled law's chunks one after
-    another (each over every core), a standalone law's spread over ``cores`` processes."""
+    """Estimated wall time of ``study`` on ``cores`` single-threaded workers from
+    :func:`calibrate`'s rates: each chunk's cost plus its simulated time at the law's rate,
+    the chunks spread evenly over the workers (at most one worker per chunk)."""
     sim = simulated_seconds(study)
+    all_chunks = chunks_of(study)
     chunks: dict[str, int] = {}
-    for ch in chunks_of(study):
+    for ch in all_chunks:
         for law in {r.controller.law for r in ch.runs}:
             chunks[law] = chunks.get(law, 0) + 1
-    standalone = {c.law: c.standalone for c in study.controllers}
-    return sum((chunks[law] * rates[law].chunk_s + sim[law] * rates[law].per_sim_s)
-               / (max(1, cores) if standalone[law] else 1) for law in sim)  # fmt: skip
+    work = sum(chunks[law] * rates[law].chunk_s + sim[law] * rates[law].per_sim_s for law in sim)
+    return work / max(1, min(cores, len(all_chunks)))
