@@ -268,12 +268,32 @@ def test_a_killed_sweep_process_resumes_to_the_same_dataset(reference, tmp_path)
             proc.stderr.close()
     partial = len(list((out / "runs").glob("chunk-*.parquet")))
     assert 1 <= partial < 12  # killed mid-study
+    _assert_no_process_left(str(spec))
     done = subprocess.run(cmd[:-1] + ["--json"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     import json
 
     assert json.loads(done.stdout)["chunks_skipped"] == partial
     assert R.read_dataset(out).drop(["chunk"]).equals(table.drop(["chunk"]))
+
+
+def _assert_no_process_left(marker: str, timeout_s: float = 5.0) -> None:
+    """No process whose command line names ``marker`` is left (the killed sweep's workers end
+    with it)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit() and d.name != str(os.getpid()):
+                try:
+                    if marker.encode() in (d / "cmdline").read_bytes():
+                        left.append(d.name)
+                except OSError:
+                    continue
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert not left, f"processes left behind: {left}"
 
 
 # --- the command line ------------------------------------------------------------------------
