@@ -109,6 +109,7 @@ def measure(quick: bool, blocks: int = 4) -> dict[str, Any]:
         cluster.close()
     runs = sum(p.n_runs for p in parts)
     wall_l, wall_d = sum(walls["local"]), sum(walls["dask"])
+    client_s, result_bytes, chunk_rows = _client_cost(parts[0])
     steps = runs * round(parts[0].duration_s * parts[0].rate_hz)
     return {
         "runs": runs, "blocks": blocks, "chunks": sum(len(R.chunks_of(p)) for p in parts),
@@ -117,13 +118,44 @@ def measure(quick: bool, blocks: int = 4) -> dict[str, Any]:
         "dask_startup_s": startup, "local_runs_per_s": runs / wall_l,
         "dask_runs_per_s": runs / wall_d, "local_steps_per_s": steps / wall_l,
         "overhead": wall_d / wall_l - 1.0, "datasets_equal": same,
+        "client_s_per_chunk": client_s, "result_bytes_per_chunk": result_bytes,
+        "runs_per_chunk": chunk_rows,
         "machine": platform.platform(), "load_avg": os.getloadavg(),
     }  # fmt: skip
+
+
+def _client_cost(study: Any, repeats: int = 20) -> tuple[float, int, int]:
+    """What the process that drives a study spends per chunk that arrives (unpickling its
+    rows, writing its Parquet file atomically), the rows' pickled size and the chunk's
+    runs: the bound on how many machines one client can keep up with."""
+    import pickle
+
+    from cybercarpet.studies import runner as R
+
+    chunk = R.chunks_of(study)[0]
+    blob = pickle.dumps(R.run_chunk(study, chunk))
+    d = Path(tempfile.mkdtemp(prefix="cc-client-"))
+    try:
+        (d / R.RUNS_DIR).mkdir()
+        t = time.perf_counter()
+        for _ in range(repeats):
+            R.write_chunk(d, chunk, pickle.loads(blob))
+        return (time.perf_counter() - t) / repeats, len(blob), len(chunk.runs)
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def report(r: dict[str, Any]) -> str:
     ok = "met" if r["overhead"] <= TARGET_OVERHEAD else "MISSED"
     per_machine = r["dask_runs_per_s"]
+    ceiling = r["runs_per_chunk"] / r["client_s_per_chunk"]
+    mb_s = r["result_bytes_per_chunk"] / r["runs_per_chunk"] / 1e6
+
+    def at(n: int) -> str:
+        rate = min(n * per_machine, ceiling)
+        bound = "the client's bound" if n * per_machine > ceiling else "machines x rate"
+        return f"~{rate:,.0f} runs/s ({bound}; {rate * mb_s:.0f} MB/s of results to the client)"
+
     lines = [
         f"study: {r['runs']:,} runs of {r['run_s']:g} s at {r['rate_hz']:g} Hz "
         f"({r['chunks']} chunks), {r['cores']} cores",
@@ -135,11 +167,15 @@ def report(r: dict[str, Any]) -> str:
         + f" s; {r['dask_workers']} workers; start-up {r['dask_startup_s']:.1f} s apart)",
         f"  cluster overhead {100 * r['overhead']:+.1f} %  (target <= "
         f"{100 * TARGET_OVERHEAD:.0f} %: {ok}); datasets equal: {r['datasets_equal']}",
-        "extrapolation (assumes: every machine like this one, chunks of ~1 s of work so the "
-        "scheduler (~1 ms per task) and the results' transfer (~50 kB per 1000 runs) stay "
-        "small, the client writing Parquet at > 10,000 runs/s):",
-        f"  10 machines   ~{10 * per_machine:,.0f} runs/s",
-        f"  100 machines  ~{100 * per_machine:,.0f} runs/s",
+        f"  the client, per chunk of {r['runs_per_chunk']} runs that arrives: "
+        f"{1e3 * r['client_s_per_chunk']:.1f} ms (unpickle + atomic Parquet write), "
+        f"{r['result_bytes_per_chunk'] / 1e3:.0f} kB of results: at most ~{ceiling:,.0f} "
+        "runs/s on one client core",
+        "extrapolation (assumes: every machine like this one, each worker as fast as here, "
+        "the scheduler's ~1 ms per task and the network never the bound, runs of 1 s; longer "
+        "runs lift the client's bound in proportion):",
+        f"  10 machines   {at(10)}",
+        f"  100 machines  {at(100)}",
     ]
     return "\n".join(lines)
 
