@@ -31,9 +31,10 @@ Figures per rate:
 
 With ``--console``, each rate also runs the same rig with the operator console open: the
 loop sends its frames to a real console process (``cybercarpet.console``, as ``run --console``
-starts it) and a real page reads them -- a headless Chromium showing the console when
-``/usr/bin/chromium`` and Playwright are there, else a WebSocket client reading the pushes --
-so the jitter with a console open is reported against none, in the same run.
+starts it) and a viewer reads them, in a process of its own as a browser is: a WebSocket
+client reading the pushes, then a headless Chromium showing the page (when
+``/usr/bin/chromium`` is there) -- so the jitter with a console open is reported against
+none, in the same run, and a browser's own load on the machine apart from the console's.
 
 With ``--laws``, each law runs the same rig in turn at each rate (the MPC with its solver on a
 thread beside the cycle, as ``cybercarpet run`` starts it): the jitter of the MPC's loop
@@ -131,45 +132,32 @@ def bare_step_time(rate_hz: float, law: str = "smooth", n: int = 20_000) -> dict
     return {"p50": _pct(times, 50), "p99": _pct(times, 99)}
 
 
-class ConsoleViewer:
-    """A console process and a page reading it, for the run with a console open."""
+VIEWERS = ("websocket", "chromium")
 
-    def __init__(self) -> None:
-        import threading
 
-        from cybercarpet.console.launcher import start_console
+def _view(url: str, kind: str, conn: Any) -> None:
+    """A page reading the console at ``url`` until ``conn`` says stop, in a process of its
+    own (as a browser is: a viewer thread in the loop's process would take its GIL); sends
+    back how many frames it received."""
+    import threading
 
-        # no operator socket in the rig: the discard port (no command is sent)
-        self.console = start_console(9, "benchmark-key-0123456789")
-        self.received = 0
-        self.kind = ""
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._view, daemon=True, name="bench-viewer")
-        self._thread.start()
-        self._ready.wait(30)
+    stop = threading.Event()
+    threading.Thread(target=lambda: (conn.recv(), stop.set()), daemon=True).start()
+    received = 0
+    if kind == "websocket":
+        from websockets.sync.client import connect
 
-    def _view(self) -> None:
-        url = self.console.url()
-        try:
-            from playwright.sync_api import sync_playwright
+        with connect(url.replace("http://", "ws://") + "ws") as ws:
+            conn.send("ready")
+            while not stop.is_set():
+                try:
+                    ws.recv(timeout=0.05)
+                    received += 1
+                except TimeoutError:
+                    pass
+    else:
+        from playwright.sync_api import sync_playwright
 
-            if not os.path.exists("/usr/bin/chromium"):
-                raise ImportError
-        except ImportError:
-            from websockets.sync.client import connect
-
-            self.kind = "websocket client"
-            with connect(url.replace("http://", "ws://") + "ws") as ws:
-                self._ready.set()
-                while not self._stop.is_set():
-                    try:
-                        ws.recv(timeout=0.05)
-                        self.received += 1
-                    except TimeoutError:
-                        pass
-            return
-        self.kind = "headless chromium"
         args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
                 "--no-first-run", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync"]
@@ -177,22 +165,54 @@ class ConsoleViewer:
             browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=args)
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(url)
-            self._ready.set()
-            while not self._stop.is_set():
+            conn.send("ready")
+            while not stop.is_set():
                 page.wait_for_timeout(200)
-            self.received = int(page.evaluate("window.cc.frames.length"))
+            received = int(page.evaluate("window.cc.frames.length"))
             browser.close()
+    conn.send(received)
+
+
+class ConsoleViewer:
+    """A console process and a viewer reading it (``kind``: a WebSocket client reading the
+    pushes, or a headless Chromium showing the page), each in a process of its own, for the
+    run with a console open."""
+
+    def __init__(self, kind: str) -> None:
+        import multiprocessing
+
+        from cybercarpet.console.launcher import start_console
+
+        # no operator socket in the rig: the discard port (no command is sent)
+        self.console = start_console(9, "benchmark-key-0123456789")
+        self.kind = {"websocket": "websocket client", "chromium": "headless chromium"}[kind]
+        self.received = 0
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_view, args=(self.console.url(), kind, child),
+                                 daemon=True, name="bench-viewer")  # fmt: skip
+        self._proc.start()
+        if not self._conn.poll(60) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError(f"the {self.kind} did not open the console")
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(30)
+        try:
+            self._conn.send("stop")
+            if self._conn.poll(30):
+                self.received = int(self._conn.recv())
+        except (OSError, EOFError):
+            pass
+        self._proc.join(10)
+        if self._proc.is_alive():
+            self._proc.kill()
         self.console.stop()
 
 
 def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
-            console: bool = False) -> dict[str, Any]:
+            console: str | None = None) -> dict[str, Any]:
     """The loop on the end-to-end rig for ``seconds`` at ``rate_hz`` (``console``: with the
-    operator console open, :class:`ConsoleViewer`)."""
+    operator console open and that viewer reading it, :class:`ConsoleViewer`)."""
     from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
@@ -228,7 +248,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
         if console:
             from cybercarpet.console.state import ConsolePublisher
 
-            viewer = ConsoleViewer()
+            viewer = ConsoleViewer(console)
             publisher = ConsolePublisher(viewer.console.state_port)
         loop = LiveLoop(controller, SafetySupervisor(safety), tracker,
                         Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name,
@@ -246,7 +266,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
         raise RuntimeError(f"tracker emulator failed: {emulator.error!r}")
     late = result.lateness_s
     return {
-        "law": law + (" + console" if console else ""),
+        "law": law + (f" + console ({viewer.kind})" if viewer is not None else ""),
         "console": None if viewer is None else {
             "viewer": viewer.kind, "frames_sent": publisher.stats["sent"],  # type: ignore[union-attr]
             "frames_received": viewer.received},
@@ -364,12 +384,16 @@ def main(argv: list[str] | None = None) -> int:
         bare_sup = bare_supervisor_time(rate)
         for j, law in enumerate(args.laws):
             bare = bare_step_time(rate, law)
-            for console in (False, True) if args.console else (False,):
-                what = " with the console open" if console else ""
+            viewers: list[str | None] = [None]
+            if args.console:
+                viewers += [v for v in VIEWERS
+                            if v != "chromium" or os.path.exists("/usr/bin/chromium")]
+            for m, console in enumerate(viewers):
+                what = f" with the console open ({console})" if console else ""
                 print(f"{rate:g} Hz: {law} loop on the rig{what} {args.seconds:g} s ...",
                       file=sys.stderr)
-                r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}-{int(console)}",
-                            law, console)
+                r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}-{m}", law,
+                            console)
                 r["baseline_jitter_s"] = baseline
                 r["bare_step_s"] = bare
                 r["bare_supervisor_s"] = bare_sup
