@@ -790,8 +790,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Simulate, reproduce and run the motion control of the CyberCarpet "
         "omnidirectional platform\n(De Luca, Mattone, Robuffo Giordano: paper 1, velocity "
-        "control; paper 2, acceleration\nlevel): simulations, the papers' figures, and the "
-        "live loop of their Fig. 1.",
+        "control; paper 2, acceleration\nlevel): simulations, the papers' figures, parameter "
+        "studies, and the live loop of\ntheir Fig. 1 with its operator console.",
         epilog="Run 'cybercarpet COMMAND --help' for the options of each command.",
         formatter_class=_Formatter,
     )
