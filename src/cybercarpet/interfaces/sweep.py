@@ -184,9 +184,8 @@ def cmd_sweep(args: argparse.Namespace, ui: UI) -> int:
         return _dry_run(study, args, ui)
     if args.out is None:
         raise UsageError("--out DIR is required (or --dry-run)")
-    _check_writable_dir("--out", args.out)
-    try:
-        R.prepare_folder(study, args.out, len(R.chunks_of(study)))
+    try:  # before anything is created or connected
+        R.check_folder(study, args.out)
     except StudyError as e:
         raise UsageError(_one_line(e)) from None
     executor: Any
@@ -200,6 +199,11 @@ def cmd_sweep(args: argparse.Namespace, ui: UI) -> int:
                 raise UsageError(_one_line(e)) from None
         if not ui.quiet:
             ui.warn(f"dask: scheduler at {executor.address}")
+    try:
+        _check_writable_dir("--out", args.out)
+    except UsageError:
+        executor.close()
+        raise
     progress = _Progress(ui, study.name)
     try:
         res = R.run_study(study, args.out, executor, progress)

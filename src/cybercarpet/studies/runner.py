@@ -203,10 +203,9 @@ def _study_json(study: Study, n_chunks: int) -> dict[str, Any]:
             "runs": study.n_runs, "chunks": n_chunks, "study": study.canonical()}  # fmt: skip
 
 
-def prepare_folder(study: Study, out_dir: Path, n_chunks: int) -> set[int]:
-    """Make ``out_dir`` hold ``study`` (or check that it does) and return the indices of the
-    chunks already written; leftovers of an interrupted write (temporary files) go.  Raises
-    :class:`StudyError` if the folder holds another study or something else."""
+def check_folder(study: Study, out_dir: Path) -> None:
+    """Raise :class:`StudyError` if ``out_dir`` holds another study or something else (it
+    may be missing, empty, or hold ``study`` already); writes nothing."""
     meta = out_dir / "study.json"
     if meta.exists():
         try:
@@ -228,6 +227,14 @@ def prepare_folder(study: Study, out_dir: Path, n_chunks: int) -> set[int]:
     elif out_dir.exists() and any(out_dir.iterdir()):
         raise StudyError(f"{out_dir} is not empty and holds no study (no study.json): give an "
                          f"empty or new folder")  # fmt: skip
+
+
+def prepare_folder(study: Study, out_dir: Path, n_chunks: int) -> set[int]:
+    """Make ``out_dir`` hold ``study`` (or check that it does: :func:`check_folder`) and
+    return the indices of the chunks already written; leftovers of an interrupted write
+    (temporary files) go."""
+    check_folder(study, out_dir)
+    meta = out_dir / "study.json"
     runs = out_dir / RUNS_DIR
     runs.mkdir(parents=True, exist_ok=True)
     if not meta.exists():
