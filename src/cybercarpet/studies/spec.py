@@ -167,12 +167,9 @@ class _Where:
         return StudyError(f"{self.path}{at}: {self.name(key)}: {message}")
 
 
-def _number(where: _Where, key: str, v: object, *, positive: bool = False,
-            integer: bool = False) -> float:  # fmt: skip
+def _number(where: _Where, key: str, v: object, *, positive: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise where.error(key, f"must be a finite number, got {v!r}")
-    if integer and not (isinstance(v, int) or float(v).is_integer()):
-        raise where.error(key, f"must be an integer, got {v!r}")
     if positive and not v > 0:
         raise where.error(key, f"must be > 0, got {v!r}")
     return float(v)
