@@ -371,6 +371,12 @@ class LogWriter:
                 raise ValueError(f"{topic}: field {name!r} is required")
         if nonfinite:
             msg["nonfinite"] = ";".join(nonfinite)
+        self._add(topic, log_time, msg)
+        self._maybe_flush()
+
+    def _add(self, topic: str, log_time: int, msg: Mapping[str, Any]) -> None:
+        """Encode ``msg`` and add it on ``topic`` with the topic's next sequence number, to the
+        file and to the live stream (if any): the one place a message goes out."""
         data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode("utf-8")
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
@@ -378,7 +384,6 @@ class LogWriter:
                                  publish_time=log_time, sequence=seq & 0xFFFFFFFF)
         if self.stream is not None:
             self.stream.publish(topic, log_time, data)
-        self._maybe_flush()
 
     def write_cycle(
         self,
@@ -414,13 +419,7 @@ class LogWriter:
         log_time = self._log_time(t_s)
         for topic, message in self.scene.cycle(t_s, log_time, theta_rad, v_m_s, x_m, y_m,
                                                theta_w_rad):
-            data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode("utf-8")
-            seq = self._seq[topic]
-            self._seq[topic] = seq + 1
-            self._writer.add_message(self._channel_ids[topic], log_time=log_time, data=data,
-                                     publish_time=log_time, sequence=seq & 0xFFFFFFFF)
-            if self.stream is not None:
-                self.stream.publish(topic, log_time, data)
+            self._add(topic, log_time, message)
         self._maybe_flush()
 
     def write_event(self, t_s: float, kind: str, message: str) -> None:
