@@ -137,17 +137,13 @@ def track_from_log(path: str | os.PathLike[str]) -> Track:
     """The track of a live log: the cycles' ``/platform`` (theta, v, omega, time) and
     ``/walker`` (pose on the platform where the controller was stepped, held in between;
     heading; virtual pose)."""
-    from cybercarpet.live.log import read_log
+    from cybercarpet.live.log import LogOpenError, open_log
 
     name = os.fspath(path)
     try:
-        log = read_log(path)
-    except FileNotFoundError:
-        raise TrackError(f"{name}: no such file") from None
-    except OSError as exc:
-        raise TrackError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise TrackError(f"{name}: {' '.join(str(exc).split())}") from None
+        log = open_log(path)
+    except LogOpenError as exc:
+        raise TrackError(str(exc)) from None
     n = min(len(log.channels.get("/platform", [])), len(log.channels.get("/walker", [])))
     if n < 2:
         raise TrackError(f"{name}: fewer than two control cycles in this log")

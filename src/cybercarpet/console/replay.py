@@ -111,13 +111,13 @@ def frames_from_csv(path: str | Path) -> list[dict[str, Any]]:
 def frames_from_log(path: str | Path) -> list[dict[str, Any]]:
     """Frames of a live run's MCAP log: per cycle (the ``/safety`` messages) the walker, the
     platform, the command, the felt acceleration and the supervisor's state of that cycle."""
-    from cybercarpet.live.log import read_log
+    from cybercarpet.live.log import LogOpenError, open_log
 
     p = Path(path)
     try:
-        log = read_log(p)
-    except (OSError, ValueError) as e:
-        raise ReplaySourceError(f"'{p}': {getattr(e, 'strerror', None) or e}") from None
+        log = open_log(p)
+    except LogOpenError as e:
+        raise ReplaySourceError(str(e)) from None
     safety = log.channels.get("/safety", [])
     if not safety:
         raise ReplaySourceError(f"'{p}': no control cycle in this log (not a log of "

@@ -48,6 +48,8 @@ __all__ = [
     "RunStory",
     "command_record",
     "platform_record",
+    "LogOpenError",
+    "open_log",
     "read_log",
     "run_story",
     "safety_record",
@@ -554,6 +556,27 @@ class LogData:
                for v in values):
             return np.array([np.nan if v is None else v for v in values], dtype=float)
         return np.array(values, dtype=object)
+
+
+class LogOpenError(ValueError):
+    """A log that cannot be read (:func:`open_log`); the message names the file and why."""
+
+
+def open_log(path: str | os.PathLike[str]) -> LogData:
+    """:func:`read_log`, with every way it can fail (missing, a directory, unreadable, not a
+    log) as one :class:`LogOpenError` naming the file: the one place the commands that read
+    a log (``replay``, ``view``, ``animate``) word these errors."""
+    name = os.fspath(path)
+    try:
+        return read_log(path)
+    except FileNotFoundError:
+        raise LogOpenError(f"{name}: no such file") from None
+    except IsADirectoryError:
+        raise LogOpenError(f"{name}: is a directory, not a log file") from None
+    except OSError as exc:
+        raise LogOpenError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise LogOpenError(f"{name}: {' '.join(str(exc).split())}") from None
 
 
 def read_log(path: str | os.PathLike[str]) -> LogData:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cybercarpet.live.cycle import ControlCycle
-from cybercarpet.live.log import read_log
+from cybercarpet.live.log import LogOpenError, open_log
 from cybercarpet.live.loop import (
     as_simulation_result,
     build_controller,
@@ -81,15 +81,9 @@ def replay_log(path: str | os.PathLike[str]) -> ReplayResult:
     """
     name = os.fspath(path)
     try:
-        log = read_log(path)
-    except FileNotFoundError:
-        raise ReplayError(f"{name}: no such file") from None
-    except IsADirectoryError:
-        raise ReplayError(f"{name}: is a directory, not a log file") from None
-    except OSError as exc:
-        raise ReplayError(f"{name}: cannot read: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise ReplayError(f"{name}: {exc}") from None
+        log = open_log(path)
+    except LogOpenError as exc:
+        raise ReplayError(str(exc)) from None
     warnings: list[str] = []
     if log.truncated:
         warnings.append(f"{name}: the log is truncated ({log.error}); replaying up to its "
