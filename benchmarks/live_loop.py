@@ -36,11 +36,21 @@ client reading the pushes, then a headless Chromium showing the page (when
 ``/usr/bin/chromium`` is there) -- so the jitter with a console open is reported against
 none, in the same run, and a browser's own load on the machine apart from the console's.
 
-With ``--laws``, each law runs the same rig in turn at each rate (the MPC with its solver on a
-thread beside the cycle, as ``cybercarpet run`` starts it): the jitter of the MPC's loop
+With ``--laws``, each law runs the same rig in turn at each rate (the MPC with its solver in a
+process beside the cycle, as ``cybercarpet run`` starts it): the jitter of the MPC's loop
 against the smooth law's, in the same run, against the same empty-cycle baseline.
 
-Shared machines are noisy: compare the ratios, and the load average printed with them.
+With ``--solver-load``, each law other than ``mpc`` also runs with an MPC's solves going on
+beside it in a process of their own, scheduled as the MPC's solver process is
+(:func:`cybercarpet.optimal.mpc._stay_out_of_the_way`) but feeding nothing back: a walk's
+updates at the MPC's rate, solved and thrown away.  It tells what the solves' load on the
+machine costs the loop apart from what the MPC's hand-over in the cycle does.
+
+Shared machines are noisy: compare the ratios, and the load average printed with them.  On
+this kind of machine (two virtual processors on a shared host) the overruns of the same law
+vary several-fold from one 20 s run to the next; ``--repeats N`` runs N blocks of
+``--seconds`` per law, the laws alternating block by block, and reports the sums and each
+block's count, so that a difference between laws can be told from the host's noise.
 """
 
 from __future__ import annotations
@@ -209,10 +219,66 @@ class ConsoleViewer:
         self.console.stop()
 
 
+def _solver_load(conn: Any, rate_hz: float) -> None:
+    """:class:`SolverLoad`'s process: the default MPC on the prototype stepped through a
+    turning walk at ``rate_hz`` (solving in the step, at its update rate), in real time,
+    scheduled as the MPC's solver process is, until ``conn`` says stop."""
+    from cybercarpet.control.interface import Measurement
+    from cybercarpet.control.predictive import MpcLaw
+    from cybercarpet.optimal import mpc
+
+    mpc._stay_out_of_the_way()
+    ctl = mpc.MpcController(MpcLaw(), rate_hz=rate_hz, platform="prototype")
+    st = ctl.initial_state()
+    k = 0
+    per_update = ctl.cycles_per_update
+    conn.send("ready")
+    next_t = time.monotonic()
+    while not conn.poll():
+        for _ in range(per_update):  # one update's cycles: one solve
+            t = k / rate_hz
+            m = Measurement(t, 0.4 * math.sin(0.5 * t), 0.3 * math.cos(0.3 * t), 0.05 * t,
+                            0.3 * math.sin(0.7 * t), 0.1 * math.cos(0.4 * t))
+            _cmd, st = ctl.step(st, m)
+            k += 1
+        next_t += per_update / rate_hz
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    conn.send(len(ctl.stats.solve_times_s))
+
+
+class SolverLoad:
+    """An MPC's solves beside the loop, results unused (``--solver-load``)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_solver_load, args=(child, rate_hz), daemon=True,
+                                 name="bench-solver-load")
+        self._proc.start()
+        if not self._conn.poll(60) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError("the solver load did not start")
+        self.solves = 0
+
+    def close(self) -> None:
+        try:
+            self._conn.send("stop")
+            if self._conn.poll(30):
+                self.solves = int(self._conn.recv())
+        except (OSError, EOFError):
+            pass
+        self._proc.join(10)
+        if self._proc.is_alive():
+            self._proc.kill()
+
+
 def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
-            console: str | None = None) -> dict[str, Any]:
+            console: str | None = None, solver_load: bool = False) -> dict[str, Any]:
     """The loop on the end-to-end rig for ``seconds`` at ``rate_hz`` (``console``: with the
-    operator console open and that viewer reading it, :class:`ConsoleViewer`)."""
+    operator console open and that viewer reading it, :class:`ConsoleViewer`;
+    ``solver_load``: with :class:`SolverLoad` beside it)."""
     from cybercarpet.live.drives.cia402 import Cia402Config, Cia402Platform
     from cybercarpet.live.drives.sim402 import SimulatedCia402Drive
     from cybercarpet.live.log import LogWriter
@@ -254,6 +320,7 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
                         Cia402Platform(can_cfg), vr=vr, log=log, walker=walker.name,
                         on_cycle=emulator.begin_walk_when_running, console=publisher)
         loop.warm_up()
+        load = SolverLoad(rate_hz) if solver_load else None
         emulator.start()
         try:
             result = loop.run(seconds)
@@ -261,12 +328,16 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
             emulator.stop()
             if viewer is not None:
                 viewer.close()
+            if load is not None:
+                load.close()
         log_size = (Path(tmp) / "bench.mcap").stat().st_size
     if emulator.error is not None:
         raise RuntimeError(f"tracker emulator failed: {emulator.error!r}")
     late = result.lateness_s
     return {
-        "law": law + (f" + console ({viewer.kind})" if viewer is not None else ""),
+        "law": law + (f" + console ({viewer.kind})" if viewer is not None else "")
+        + (" + an MPC's solves beside it (results unused)" if load is not None else ""),
+        "solver_load_solves": None if load is None else load.solves,
         "console": None if viewer is None else {
             "viewer": viewer.kind, "frames_sent": publisher.stats["sent"],  # type: ignore[union-attr]
             "frames_received": viewer.received},
@@ -284,7 +355,32 @@ def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
                       "n": len(result.latency_s)},
         "log_bytes": log_size,
         "log_backlog_max": loop.log_backlog_max,
+        "_raw": {"step": np.asarray(result.step_s), "late": np.asarray(late),
+                 "cycle": np.asarray(result.cycle_s), "latency": np.asarray(result.latency_s)},
     }
+
+
+def combine_blocks(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """One law's blocks as one result: counts summed (and each block's overruns kept), the
+    percentiles over all cycles (each block keeps its raw times under ``_raw``)."""
+    if len(runs) == 1:
+        r = dict(runs[0])
+    else:
+        r = dict(runs[-1])
+        for key in ("seconds", "cycles", "overruns", "skipped"):
+            r[key] = sum(b[key] for b in runs)
+        r["faults"] = [f for b in runs for f in b["faults"]]
+        raw = {k: np.concatenate([b["_raw"][k] for b in runs]) for k in runs[0]["_raw"]}
+        r["step_s"] = {"p50": _pct(raw["step"], 50), "p99": _pct(raw["step"], 99)}
+        r["jitter_s"] = {"p50": _pct(raw["late"], 50), "p99": _pct(raw["late"], 99),
+                         "max": float(raw["late"].max())}
+        r["cycle_s"] = {"p50": _pct(raw["cycle"], 50), "p99": _pct(raw["cycle"], 99)}
+        r["latency_s"] = {"p50": _pct(raw["latency"], 50), "p99": _pct(raw["latency"], 99),
+                          "n": len(raw["latency"])}
+        r["log_backlog_max"] = max(b["log_backlog_max"] for b in runs)
+    r["block_overruns"] = [b["overruns"] for b in runs]
+    r.pop("_raw", None)
+    return r
 
 
 def bare_supervisor_time(rate_hz: float, n: int = 20_000) -> dict[str, float]:
@@ -331,7 +427,9 @@ def report(results: list[dict[str, Any]]) -> str:
             f"{r['law']}, {r['rate_hz']:g} Hz, {r['seconds']:g} s: {r['cycles']} cycles, "
             f"{r['overruns']} overruns ({100 * r['overruns'] / max(1, r['cycles']):.1f} %), "
             f"{r['skipped']} skipped; ended {r['final_mode']}"
-            + (f"; faults: {r['faults']}" if r["faults"] else ""),
+            + (f"; faults: {r['faults']}" if r["faults"] else "")
+            + (f"; overruns per block {r['block_overruns']}"
+               if len(r["block_overruns"]) > 1 else ""),
             "                               p50 [us]  p99 [us]  max [us]",
             f"  controller step in loop     {_us(r['step_s']['p50'])}  {_us(r['step_s']['p99'])}",
             f"  controller step, bare       {_us(s['p50'])}  {_us(s['p99'])}"
@@ -372,32 +470,49 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--console", action="store_true",
                    help="also run each law with the operator console open (a page reading it)"
                         ": the jitter against the run without, in the same run")
+    p.add_argument("--solver-load", action="store_true",
+                   help="also run each law but mpc with an MPC's solves beside it, results "
+                        "unused: what their load on the machine costs the loop")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="blocks of --seconds per law and rate, the laws alternating block by "
+                        "block; the figures are over all blocks (1)")
     p.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = p.parse_args(argv)
     if not (args.seconds > 0):
         p.error("--seconds must be > 0")
+    if args.repeats < 1:
+        p.error("--repeats must be >= 1")
     base_s = args.baseline_seconds or max(5.0, args.seconds / 4)
     results = []
     for i, rate in enumerate(args.rates):
         print(f"{rate:g} Hz: empty-cycle baseline {base_s:g} s ...", file=sys.stderr)
         baseline = baseline_jitter(rate, base_s)
         bare_sup = bare_supervisor_time(rate)
-        for j, law in enumerate(args.laws):
-            bare = bare_step_time(rate, law)
-            viewers: list[str | None] = [None]
-            if args.console:
-                viewers += [v for v in VIEWERS
-                            if v != "chromium" or os.path.exists("/usr/bin/chromium")]
-            for m, console in enumerate(viewers):
+        bare = {law: bare_step_time(rate, law) for law in args.laws}
+        viewers: list[str | None] = [None]
+        if args.console:
+            viewers += [v for v in VIEWERS
+                        if v != "chromium" or os.path.exists("/usr/bin/chromium")]
+        variants = [(law, console, False) for law in args.laws for console in viewers]
+        if args.solver_load:
+            variants += [(law, None, True) for law in args.laws if law != "mpc"]
+        blocks: dict[tuple[str, str | None, bool], list[dict[str, Any]]] = {}
+        for rep in range(args.repeats):
+            for j, (law, console, load) in enumerate(variants):
                 what = f" with the console open ({console})" if console else ""
-                print(f"{rate:g} Hz: {law} loop on the rig{what} {args.seconds:g} s ...",
-                      file=sys.stderr)
-                r = run_rig(rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}-{m}", law,
-                            console)
-                r["baseline_jitter_s"] = baseline
-                r["bare_step_s"] = bare
-                r["bare_supervisor_s"] = bare_sup
-                results.append(r)
+                what += " with an MPC's solves beside it" if load else ""
+                block = f" (block {rep + 1} of {args.repeats})" if args.repeats > 1 else ""
+                print(f"{rate:g} Hz: {law} loop on the rig{what} {args.seconds:g} s"
+                      f"{block} ...", file=sys.stderr)
+                blocks.setdefault((law, console, load), []).append(run_rig(
+                    rate, args.seconds, f"bench-{os.getpid()}-{i}-{j}-{rep}", law, console,
+                    load))
+        for (law, _console, _load), runs in blocks.items():
+            r = combine_blocks(runs)
+            r["baseline_jitter_s"] = baseline
+            r["bare_step_s"] = bare[law]
+            r["bare_supervisor_s"] = bare_sup
+            results.append(r)
     text = report(results)
     print(text)
     if args.json is not None:

@@ -194,7 +194,7 @@ def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
     pr = ctl.problem
     meas = _measurements(1)[0]
     st = ctl._observe(ctl.initial_state(), meas)
-    st = M.replace(st, est=st.est._replace(vwx=1.0, vwy=0.3))
+    st = st._replace(est=st.est._replace(vwx=1.0, vwy=0.3))
     z, p = ctl._problem_data(st, meas)
     args = dict(p=p, lbx=pr.lbx, ubx=pr.ubx, lbg=pr.lbg, ubg=pr.ubg)
     objective = ca.Function("f", [pr.nlp["x"], pr.nlp["p"]], [pr.nlp["f"]])
@@ -249,6 +249,57 @@ def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
     finally:
         ctl.close()
     assert not [p for p in multiprocessing.active_children() if p.name == "mpc-solver"]
+
+
+def test_the_hand_over_to_the_solver_process_carries_the_update_exactly():
+    """What the cycle writes to the shared buffer is what the solver process reads back:
+    every field of the state and the measurement, bit for bit (an infinite time, no
+    set-point, no plan included)."""
+    pr = M.MpcController(MpcLaw(), rate_hz=RATE_HZ, platform="prototype").problem
+    size = pr.nx_all + pr.nu_all + pr.n
+    buf = np.zeros(M._REQ_PLAN + size)
+    rng = np.random.default_rng(3)
+    est = M.MotionEstimate(0.1, -0.2, 0.3, 1.25, -0.5, 0.75, -1.5, 2, 1)
+    meas = Measurement(12.5, 0.31, -0.42, 3.0, 0.9, -0.2)
+    for st in (M.MpcState(est=est, since=3, setpoint=(0.5, -0.25), cycle=1234, plan_cycle=1230,
+                          submit_cycle=1229, plan=rng.normal(size=size)),
+               M.MpcState(est=M.MotionEstimate(), cycle=7)):
+        M._pack_request(buf, st, meas, 1234)
+        got, got_meas, cycle = M._unpack_request(buf)
+        assert cycle == 1234 and got_meas == meas
+        assert got.est == st.est and type(got.est.rejected) is int
+        assert (got.since, got.setpoint, got.cycle, got.plan_cycle) == \
+            (st.since, st.setpoint, st.cycle, st.plan_cycle)
+        if st.plan is None:
+            assert got.plan is None
+        else:
+            assert np.array_equal(got.plan, st.plan)
+
+
+def test_a_solver_process_that_died_stops_the_cycle_with_an_error_naming_it():
+    """A plan that never comes must not pass for a slow solve: once the solver process is
+    gone, the step raises (the live loop's fault: a safe stop), within about a second."""
+    import os
+    import signal
+
+    ctl = M.MpcController(MpcLaw(), rate_hz=RATE_HZ, platform="prototype", background=True)
+    try:
+        st = ctl.initial_state()
+        os.kill(ctl.background._proc.pid, signal.SIGKILL)
+        ctl.background._proc.join(5.0)
+        t_end = time.monotonic() + 5.0
+        with pytest.raises(RuntimeError, match="solver process ended"):
+            k = 0
+            while time.monotonic() < t_end:
+                m = _measurements(1)[0]._replace(t_s=k / RATE_HZ)
+                t0 = time.perf_counter()
+                _cmd, st = ctl.step(st, m)
+                assert time.perf_counter() - t0 < 0.05  # never waits for the dead process
+                k += 1
+                time.sleep(1.0 / RATE_HZ)
+        assert time.monotonic() < t_end - 3.0  # found within about a second
+    finally:
+        ctl.close()
 
 
 def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum():

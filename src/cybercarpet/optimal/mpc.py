@@ -40,8 +40,9 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
-from typing import Any
+from bisect import bisect_right
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -82,8 +83,7 @@ class SolveStats:
                 "fallback_cycles": self.fallback_cycles}  # fmt: skip
 
 
-@dataclass(frozen=True)
-class MpcState:
+class MpcState(NamedTuple):
     """The controller's state between cycles (immutable: :meth:`MpcController.step` returns a
     new one).  ``est``: the walker's position, velocity and acceleration estimate at the
     last tracker sample (:class:`cybercarpet.motion_observer.MotionEstimate`); ``since``: control
@@ -92,7 +92,8 @@ class MpcState:
     stepped; ``plan_cycle``:
     the cycle the plan starts at (-1: none); ``submit_cycle``: the cycle of the last update
     (solved or handed to the background solver; -1: none); ``plan``: the solver's last
-    decision vector."""
+    decision vector.  A named tuple: its ``_replace`` is cheap enough for every cycle (a
+    dataclass's ``replace`` took 10 us of a 50 us step)."""
 
     est: MotionEstimate = MotionEstimate()
     since: int = 0
@@ -100,7 +101,7 @@ class MpcState:
     cycle: int = 0
     plan_cycle: int = -1
     submit_cycle: int = -1
-    plan: np.ndarray | None = field(default=None, compare=False)
+    plan: np.ndarray | None = None
 
 
 def _clip(x: float, lim: float) -> float:
@@ -144,6 +145,7 @@ class _Problem:
         h0 = 1.0 / law.mpc_rate_hz
         self.h = np.array([h0] + [(law.horizon_s - h0) / (n - 1)] * (n - 1))
         self.tau = np.concatenate([[0.0], np.cumsum(self.h)])  # interval starts and the end
+        self.tau_list = self.tau.tolist()  # (the same, for the cycle's bisect)
         #: the times of the RK4 stages of every interval, (n, 4), from the plan's start
         self.stage_times = self.tau[:-1, None] + self.h[:, None] * np.array([0.0, 0.5, 0.5, 1.0])
         self.n = n
@@ -313,6 +315,41 @@ class Preview:
         return self.c, ws, we
 
 
+#: The request's layout in :class:`_Background`'s shared buffer (floats): the observer's
+#: estimate (:class:`MotionEstimate`, 9), then these 8, the measurement (6), the plan.
+_REQ_EST, _REQ_MISC, _REQ_MEAS, _REQ_PLAN = 0, 9, 17, 23
+#: The result's layout: solves written, solve seconds, cycle submitted, status length, plan.
+_RES_SEQ, _RES_SECONDS, _RES_CYCLE, _RES_STATUS, _RES_PLAN = 0, 1, 2, 3, 4
+_STATUS_BYTES = 200
+#: A solver process that has answered nothing for this long is checked for life.
+_ALIVE_CHECK_S = 1.0
+
+
+def _pack_request(buf: np.ndarray, st: MpcState, meas: Measurement, cycle: int) -> None:
+    """What the solver process needs of an update, into the shared buffer (no allocation of
+    Python objects beyond a few floats: the cycle's side of the hand-over)."""
+    sp = st.setpoint
+    buf[_REQ_EST:_REQ_MISC] = st.est
+    buf[_REQ_MISC:_REQ_MEAS] = (st.since, sp is not None, sp[0] if sp else 0.0,
+                                sp[1] if sp else 0.0, st.cycle, st.plan_cycle,
+                                st.plan is not None, cycle)  # fmt: skip
+    buf[_REQ_MEAS:_REQ_PLAN] = meas
+    if st.plan is not None:
+        buf[_REQ_PLAN:] = st.plan
+
+
+def _unpack_request(buf: np.ndarray) -> tuple[MpcState, Measurement, int]:
+    """:func:`_pack_request`'s inverse (in the solver process)."""
+    e = buf[_REQ_EST:_REQ_MISC].tolist()
+    since, has_sp, sp0, sp1, cycle, plan_cycle, has_plan, submitted = \
+        buf[_REQ_MISC:_REQ_MEAS].tolist()
+    est = MotionEstimate(*e[:7], int(e[7]), int(e[8]))
+    st = MpcState(est=est, since=int(since), setpoint=(sp0, sp1) if has_sp else None,
+                  cycle=int(cycle), plan_cycle=int(plan_cycle),
+                  plan=buf[_REQ_PLAN:].copy() if has_plan else None)  # fmt: skip
+    return st, Measurement(*buf[_REQ_MEAS:_REQ_PLAN].tolist()), int(submitted)
+
+
 class _Background:
     """The update beside the live cycle, in a process of its own: it builds the same
     controller (law, rate, platform) and, for each state and measurement :meth:`submit`
@@ -320,82 +357,144 @@ class _Background:
     and not a thread: the problem's preparation is Python and numpy, which hold the
     interpreter lock -- on a thread beside the cycle it delayed cycles by up to the
     interpreter's switch interval (5 ms; measured: 190 overruns in 5000 cycles at 250 Hz).
-    :meth:`poll` returns a finished solve once; nothing here ever blocks the cycle."""
+
+    The hand-over is shared memory under a lock that the cycle only ever tries (a lock the
+    solver holds makes the cycle try again next time), and a semaphore that wakes the
+    solver: neither pickles anything nor makes a call that lets go of the interpreter lock,
+    so no other thread of the loop's process can take the processor from the cycle there (a
+    pipe did both: ``submit`` and ``poll`` took 0.2 ms at the median in the loop, 0.9 ms at
+    p99).  :meth:`poll` returns a finished solve once; nothing here ever blocks the cycle.
+    A solver process that died is an error of :meth:`poll` (the loop's fault: a safe stop)."""
 
     def __init__(self, law: MpcLaw, rate_hz: float, platform: Any, preview: Any,
-                 ready_timeout_s: float = 60.0) -> None:
+                 plan_size: int, ready_timeout_s: float = 60.0) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context("spawn")  # the loop has threads: no fork
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, law, rate_hz, platform, preview),
-                                 name="mpc-solver", daemon=True)  # fmt: skip
+        self._req_raw = ctx.RawArray("d", _REQ_PLAN + plan_size)
+        self._res_raw = ctx.RawArray("d", _RES_PLAN + plan_size)
+        self._status_raw = ctx.RawArray("c", _STATUS_BYTES)
+        self._req = np.frombuffer(self._req_raw, dtype=np.float64)
+        self._res = np.frombuffer(self._res_raw, dtype=np.float64)
+        self._lock = ctx.Lock()
+        self._wake = ctx.Semaphore(0)
+        self._stop = ctx.RawValue("b", 0)
+        ready = ctx.Event()
+        self._proc = ctx.Process(
+            target=_serve, name="mpc-solver", daemon=True,
+            args=(law, rate_hz, platform, preview, self._req_raw, self._res_raw,
+                  self._status_raw, self._lock, self._wake, self._stop, ready))  # fmt: skip
         self._proc.start()
-        child.close()
-        if not self._conn.poll(ready_timeout_s) or self._conn.recv() != "ready":
+        if not ready.wait(ready_timeout_s):
             self.close()
             raise RuntimeError(f"the MPC's solver process did not start within "
                                f"{ready_timeout_s:g} s")  # fmt: skip
+        self._submitted = 0  # updates handed over (the solver answers each, in order)
         self._busy = False
         self._submitted_t_s = math.nan
+        self._checked_at = 0.0
 
     def submit(self, st: Any, meas: Any, cycle: int) -> bool:
         """Hand an update (the controller's state, the measurement) to the solver process;
         False (nothing done) while it is still busy with the last one."""
-        if self._busy:
+        if self._busy or not self._lock.acquire(False):
             return False
-        self._conn.send((st, meas, cycle))
+        try:
+            _pack_request(self._req, st, meas, cycle)
+        finally:
+            self._lock.release()
+        self._wake.release()
+        self._submitted += 1
         self._busy = True
         self._submitted_t_s = float(meas.t_s)
+        self._checked_at = time.monotonic()
         return True
 
     def poll(self) -> tuple[np.ndarray, str, float, int, float] | None:
         """``(z, status, seconds, cycle submitted, its measurement's time)`` of a finished
-        solve, once; else None."""
-        if self._busy and self._conn.poll():
+        solve, once; else None.
+
+        Raises:
+            RuntimeError: the solver process is no longer running.
+        """
+        if not self._busy:
+            return None
+        if not self._lock.acquire(False):
+            return None  # the solver is writing its answer: next cycle
+        try:
+            res = self._res
+            if res[_RES_SEQ] < self._submitted:
+                done = None
+            else:
+                n = int(res[_RES_STATUS])
+                status = bytes(self._status_raw[:n]).decode("utf-8", "replace")
+                done = (res[_RES_PLAN:].copy(), status, float(res[_RES_SECONDS]),
+                        int(res[_RES_CYCLE]), self._submitted_t_s)
+        finally:
+            self._lock.release()
+        if done is not None:
             self._busy = False
-            z, status, seconds, cycle = self._conn.recv()
-            return z, status, seconds, cycle, self._submitted_t_s
+            return done
+        now = time.monotonic()
+        if now - self._checked_at > _ALIVE_CHECK_S:  # long without an answer: alive?
+            self._checked_at = now
+            if not self._proc.is_alive():
+                raise RuntimeError(f"the MPC's solver process ended (exit code "
+                                   f"{self._proc.exitcode})")
         return None
 
     def close(self) -> None:
-        try:
-            self._conn.send(None)
-        except (OSError, ValueError):
-            pass
+        self._stop.value = 1
+        self._wake.release()
         self._proc.join(timeout=5.0)
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=5.0)
-        self._conn.close()
 
 
-def _serve(conn: Any, law: MpcLaw, rate_hz: float, platform: Any, preview: Any) -> None:
-    """The solver process of :class:`_Background`: updates in, plans out, until ``None``.
-    On a machine with few cores the loop's cycle, not the solve, must win the processor: the
-    process runs under Linux's ``SCHED_IDLE`` policy, on a processor the loop leaves idle,
-    and never preempts it -- at nice +10 alone, its wake-up on each update preempted the
-    loop's thread, whose hand-over then took 0.5 ms at the median and 4 ms at p99 (measured:
-    1.2 % of 250 Hz cycles overran).  Elsewhere: nice +10."""
+def _stay_out_of_the_way() -> None:
+    """The solver process's scheduling (:func:`_serve`): Linux's ``SCHED_IDLE`` policy, on
+    one processor of its own (the last one it may use) when there are several.
+
+    * At nice +10 alone, its wake-up on each update preempted the loop's thread, whose
+      hand-over then took 0.5 ms at the median and 4 ms at p99.
+    * Under ``SCHED_IDLE`` but free to move, the scheduler's balancing kept moving it onto the
+      loop's processor, where the loop's threads then waited for it: a solver-sized burst of
+      4 ms every 20 ms in such a process overran 123 of 5006 cycles of the smooth law at
+      250 Hz on 2 processors; pinned to one, 3 (none burning: 1-7).
+
+    Elsewhere than Linux: nice +10."""
     import os
 
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # type: ignore[attr-defined]
+        cpus = sorted(os.sched_getaffinity(0))  # type: ignore[attr-defined]
+        if len(cpus) > 1:
+            os.sched_setaffinity(0, cpus[-1:])  # type: ignore[attr-defined]
     except (AttributeError, OSError):  # not Linux: a lower priority only
         try:
             os.nice(10)
         except (AttributeError, OSError):
             pass
+
+
+def _serve(law: MpcLaw, rate_hz: float, platform: Any, preview: Any, req_raw: Any,
+           res_raw: Any, status_raw: Any, lock: Any, wake: Any, stop: Any, ready: Any) -> None:
+    """The solver process of :class:`_Background`: updates in, plans out, until ``stop``.
+    On a machine with few cores the loop's cycle, not the solve, must win the processor
+    (:func:`_stay_out_of_the_way`)."""
+    _stay_out_of_the_way()
+    req = np.frombuffer(req_raw, dtype=np.float64)
+    res = np.frombuffer(res_raw, dtype=np.float64)
     ctl = MpcController(law, rate_hz=rate_hz, platform=platform, preview=preview)
-    conn.send("ready")
+    ready.set()
+    solves = 0
     while True:
-        try:
-            job = conn.recv()
-        except EOFError:
+        wake.acquire()
+        if stop.value:
             return
-        if job is None:
-            return
-        st, meas, cycle = job
+        with lock:
+            st, meas, cycle = _unpack_request(req)
         t0 = time.perf_counter()
         try:
             z0, p = ctl._problem_data(st, meas)
@@ -403,7 +502,16 @@ def _serve(conn: Any, law: MpcLaw, rate_hz: float, platform: Any, preview: Any) 
         except Exception as e:  # a solver error is a failed solve, never a dead worker
             pr = ctl.problem
             z, status = np.full(pr.nx_all + pr.nu_all + pr.n, math.nan), f"error: {e}"
-        conn.send((z, status, time.perf_counter() - t0, cycle))
+        seconds = time.perf_counter() - t0
+        text = status.encode("utf-8", "replace")[:_STATUS_BYTES]
+        solves += 1
+        with lock:
+            res[_RES_PLAN:] = z
+            res[_RES_SECONDS] = seconds
+            res[_RES_CYCLE] = cycle
+            res[_RES_STATUS] = len(text)
+            status_raw[: len(text)] = text
+            res[_RES_SEQ] = solves
 
 
 class MpcController:
@@ -441,8 +549,7 @@ class MpcController:
         #: perfect prediction instead of the observer's (studies and tests only)
         self.preview = preview
         #: the live loop's solver beside the cycle (None: solved within the step)
-        self.background = (_Background(law, self._rate, platform, preview) if background
-                           else None)  # fmt: skip
+        self.background = self._background() if background else None
         self._reported = 0  # solves reported by solver_record
 
     def __reduce__(self) -> tuple[Any, ...]:
@@ -456,9 +563,14 @@ class MpcController:
         in force goes on until the new one arrives.  The figures gathered so far (the loop's
         warm-up step) are reset."""
         if self.background is None:
-            self.background = _Background(self.law, self._rate, self._platform, self.preview)
+            self.background = self._background()
         self.stats = SolveStats()
         self._reported = 0
+
+    def _background(self) -> _Background:
+        pr = self.problem
+        return _Background(self.law, self._rate, self._platform, self.preview,
+                           pr.nx_all + pr.nu_all + pr.n)
 
     def close(self) -> None:
         """Stop the background solver (a no-op without one)."""
@@ -516,7 +628,7 @@ class MpcController:
         est = motion_observer_update(st.est, m.t_s, m.x_m, m.y_m, math.cos(m.theta_rad),
                                      math.sin(m.theta_rad), m.v_m_s, m.omega_rad_s,
                                      law.observer_rad_s, law.gate_m)  # fmt: skip
-        return replace(st, est=est, since=0) if est is not st.est else st
+        return st._replace(est=est, since=0) if est is not st.est else st
 
     def _start_state(self, st: MpcState, m: Measurement) -> tuple[np.ndarray, np.ndarray,
                                                                  np.ndarray]:
@@ -606,7 +718,7 @@ class MpcController:
             return st
         stats.last_plan_t0_s = t_s
         stats.last_prediction = pr.states(z)
-        return replace(st, plan=z, plan_cycle=cycle)
+        return st._replace(plan=z, plan_cycle=cycle)
 
     def _plan_input(self, st: MpcState) -> tuple[float, float] | None:
         """The plan's input for this cycle, or None if no plan covers it."""
@@ -616,9 +728,9 @@ class MpcController:
         t = (st.cycle - st.plan_cycle) * self.dt_s
         if t >= pr.tau[-1]:
             return None
-        j = min(int(np.searchsorted(pr.tau, t, side="right")) - 1, pr.n - 1)
-        u = pr.inputs(st.plan)[j]
-        return float(u[0]), float(u[1])
+        j = min(bisect_right(pr.tau_list, t) - 1, pr.n - 1)  # the interval t falls in
+        k = pr.nx_all + _m.NU * j  # its input in the decision vector (``inputs``' layout)
+        return float(st.plan[k]), float(st.plan[k + 1])
 
     def _bounded(self, a: float, eta: float, m: Measurement,
                  setpoint: tuple[float, float] | None = None) -> tuple[float, float]:
@@ -641,14 +753,14 @@ class MpcController:
         due = st.submit_cycle < 0 or st.cycle - st.submit_cycle >= self.cycles_per_update
         if bg is None:
             if due:  # every update period, whether the last one succeeded or not
-                st = self._update(replace(st, submit_cycle=st.cycle), meas)
+                st = self._update(st._replace(submit_cycle=st.cycle), meas)
         else:
             done = bg.poll()
             if done is not None:  # the plan starts where it was asked for: its measurement
                 st = self._adopt(st, *done)
             if due:  # the problem is built and solved in the worker: the cycle only hands over
                 if bg.submit(st, meas, st.cycle):  # busy: the solve in flight is late
-                    st = replace(st, submit_cycle=st.cycle)  # (counted when it ends)
+                    st = st._replace(submit_cycle=st.cycle)  # (counted when it ends)
         u = self._plan_input(st)
         if u is None or not (math.isfinite(u[0]) and math.isfinite(u[1])):
             self.stats.fallback_cycles += 1
@@ -662,7 +774,7 @@ class MpcController:
         v_sp = _clip(v_sp + a * self.dt_s, b.v_max_m_s) if math.isfinite(v_sp) else 0.0
         w_sp = _clip(w_sp + eta * self.dt_s, b.omega_max_rad_s) if math.isfinite(w_sp) else 0.0
         cmd = Command(a, eta, 0.0, 0.0, 0.0, 0.0, v_sp, w_sp, st.est.vwx, st.est.vwy, 1.0)
-        return cmd, replace(st, cycle=st.cycle + 1, since=st.since + 1, setpoint=(v_sp, w_sp))
+        return cmd, st._replace(cycle=st.cycle + 1, since=st.since + 1, setpoint=(v_sp, w_sp))
 
 
 def _rebuild(law: MpcLaw, rate_hz: float, platform: Any, preview: Preview | None) -> MpcController:
