@@ -292,3 +292,51 @@ def test_live_config_takes_a_python_law_and_names_a_bad_key(pd_law):
         with pytest.raises(ConfigError, match=re.escape(key)) as e:
             parse_config(_config(text))
         assert words in str(e.value)
+
+
+def test_a_killed_bench_leaves_no_worker_behind(tmp_path):
+    """``cybercarpet bench`` killed with SIGKILL while its worker processes run the Python
+    law's walks: the workers end with it (they used to wait for work forever, holding their
+    task pipe open themselves)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    marker = str(tmp_path / "killed-bench")
+    cmd = [sys.executable, "-m", "cybercarpet", "bench", "--suite", "explore", "--seeds", "4",
+           "--laws", "perceptual", "--no-tune", "--duration", "30", "--rate", "100", "-q",
+           "--out", marker]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def ours() -> list[int]:
+        found = []
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit() and int(d.name) not in (os.getpid(), proc.pid):
+                try:
+                    if marker.encode() in (d / "cmdline").read_bytes():
+                        found.append(int(d.name))
+                except OSError:
+                    continue
+        return found
+
+    try:
+        deadline = time.monotonic() + 120
+        while not ours():  # the pool's workers (forked: the parent's command line)
+            assert proc.poll() is None, "the bench ended before its workers started"
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        workers = ours()
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.monotonic() + 5.0
+    while ours() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = ours()
+    for pid in left:  # do not leave them to the next test either way
+        os.kill(pid, signal.SIGKILL)
+    assert workers and not left, f"workers left behind: {left}"

@@ -1447,7 +1447,7 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
     """:func:`simulate_batch` of controllers that are not all compiled: one :func:`simulate`
     per run, across ``workers`` processes (:class:`~concurrent.futures.ProcessPoolExecutor`;
     1: in this process)."""
-    from concurrent.futures import ProcessPoolExecutor
+    from cybercarpet._processes import worker_pool
 
     n = len(ws)
     names = [CHANNELS[i] for i in sel] if sel is not None else []
@@ -1464,7 +1464,7 @@ def _process_batch(ws: list[Walker], cs: list[Any], ss: list[Start], steps: np.n
         # two periods here first: the workers inherit the kernels that loads (or compiles:
         # 40 s each from an empty cache otherwise)
         _one_run((ws[0], cs[0], ss[0], 2.0 / rate, substeps, delay_cycles, profile, seeds[0], []))
-        with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
+        with worker_pool(min(workers, n)) as pool:
             out = list(pool.map(_one_run, jobs))
     metrics = np.stack([m for m, _, _ in out])
     final = np.stack([f for _, f, _ in out])

@@ -58,7 +58,6 @@ import os
 import time
 import zlib
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -66,6 +65,7 @@ from typing import Any
 import numpy as np
 
 from cybercarpet._files import atomic_open
+from cybercarpet._processes import worker_pool
 from cybercarpet.control import registry as _registry
 from cybercarpet.simulation import Start
 
@@ -554,7 +554,7 @@ def _workers(workers: int | None, n_jobs: int) -> int:
 def _in_processes(fn: Callable[[Any], Any], jobs: Sequence[Any], names: Sequence[str],
                   workers: int | None, warm: Callable[[Any], Any] | None = None) -> list[Any]:
     """``[fn(job) for job in jobs]``, across ``workers`` processes
-    (:class:`~concurrent.futures.ProcessPoolExecutor`; 1: in this process, in order).  What a
+    (:func:`cybercarpet._processes.worker_pool`; 1: in this process, in order).  What a
     job raises is raised again as :class:`BenchRunError` naming ``names[i]``.  ``warm(job)``,
     if given, runs once here before the workers start, so that they inherit what it compiled
     (numba's kernels, compiled in each worker otherwise: 40 s each from an empty cache)."""
@@ -572,7 +572,7 @@ def _in_processes(fn: Callable[[Any], Any], jobs: Sequence[Any], names: Sequence
             except Exception as e:
                 raise BenchRunError(f"{name}: {type(e).__name__}: {e}") from e
         return out
-    with ProcessPoolExecutor(max_workers=n) as pool:
+    with worker_pool(n) as pool:
         futures = [pool.submit(fn, job) for job in jobs]
         results = []
         for fut, name in zip(futures, names, strict=True):

@@ -27,12 +27,13 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from cybercarpet._files import atomic_open
+from cybercarpet._processes import worker_pool
 from cybercarpet.analysis.bench import START
 from cybercarpet.studies.spec import RunSpec, Study, StudyError
 
@@ -286,20 +287,6 @@ def _run_chunk_job(job: tuple[Study, Chunk, int | None]) -> Any:
     return run_chunk(study, chunk, threads)
 
 
-def _exit_with_parent(parent_pid: int) -> None:
-    """A pool worker's initializer: end the worker when the process that started it is gone
-    (a sweep killed with SIGKILL would otherwise leave its workers waiting forever: they hold
-    their task pipe open themselves)."""
-    import threading
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(0.5)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
 def _warm(study: Study, chunk: Chunk) -> None:
     """One run of ``chunk`` for two control periods here (numba's kernels load before
     worker processes fork and inherit them)."""
@@ -334,8 +321,7 @@ class LocalExecutor:
         # the kernels compiled and loaded here once, before the workers fork and inherit them
         for kind in {c.standalone: c for c in chunks}.values():
             _warm(study, kind)
-        pool = ProcessPoolExecutor(min(self.workers, len(chunks)),
-                                   initializer=_exit_with_parent, initargs=(os.getpid(),))
+        pool = worker_pool(min(self.workers, len(chunks)))
         try:
             pending = {pool.submit(_run_chunk_job, (study, c, 1)): c for c in chunks}
             while pending:
