@@ -229,9 +229,11 @@ def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
     try:
         st = ctl.initial_state()
         steps = []
-        t_end = time.perf_counter() + 1.5
+        # until two solves have ended: the solver runs only on a processor nothing else
+        # wants (SCHED_IDLE), so on a busy machine it may take much longer than two solves
+        t_end = time.perf_counter() + 60.0
         k = 0
-        while time.perf_counter() < t_end:
+        while len(ctl.stats.solve_times_s) < 2 and time.perf_counter() < t_end:
             m = _measurements(1)[0]._replace(t_s=k / RATE_HZ)
             t0 = time.perf_counter()
             cmd, st = ctl.step(st, m)
@@ -300,6 +302,40 @@ def test_a_solver_process_that_died_stops_the_cycle_with_an_error_naming_it():
         assert time.monotonic() < t_end - 3.0  # found within about a second
     finally:
         ctl.close()
+
+
+def test_the_solver_process_ends_when_the_loops_process_is_killed():
+    """SIGKILL to the process that runs the cycle (no clean-up runs there): its solver
+    process notices within about half a second and ends, it is not left waiting for work."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    code = ("import sys, time\n"
+            "from cybercarpet.control.predictive import MpcLaw\n"
+            "from cybercarpet.optimal.mpc import MpcController\n"
+            "c = MpcController(MpcLaw(), rate_hz=250.0, platform='prototype', background=True)\n"
+            "print(c.background._proc.pid, flush=True)\n"
+            "time.sleep(60)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        solver = int(proc.stdout.readline())
+        os.kill(solver, 0)  # running
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(solver, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    os.kill(solver, signal.SIGKILL)
+    pytest.fail("the solver process outlived the loop's process by 5 s")
 
 
 def test_with_a_perfect_prediction_and_a_long_horizon_it_approaches_the_optimum():

@@ -364,7 +364,8 @@ class _Background:
     so no other thread of the loop's process can take the processor from the cycle there (a
     pipe did both: ``submit`` and ``poll`` took 0.2 ms at the median in the loop, 0.9 ms at
     p99).  :meth:`poll` returns a finished solve once; nothing here ever blocks the cycle.
-    A solver process that died is an error of :meth:`poll` (the loop's fault: a safe stop)."""
+    A solver process that died is an error of :meth:`poll` (the loop's fault: a safe stop);
+    if the loop's process is killed, its solver process ends by itself within half a second."""
 
     def __init__(self, law: MpcLaw, rate_hz: float, platform: Any, preview: Any,
                  plan_size: int, ready_timeout_s: float = 60.0) -> None:
@@ -483,14 +484,20 @@ def _serve(law: MpcLaw, rate_hz: float, platform: Any, preview: Any, req_raw: An
     """The solver process of :class:`_Background`: updates in, plans out, until ``stop``.
     On a machine with few cores the loop's cycle, not the solve, must win the processor
     (:func:`_stay_out_of_the_way`)."""
+    import os
+
     _stay_out_of_the_way()
     req = np.frombuffer(req_raw, dtype=np.float64)
     res = np.frombuffer(res_raw, dtype=np.float64)
     ctl = MpcController(law, rate_hz=rate_hz, platform=platform, preview=preview)
+    parent = os.getppid()
     ready.set()
     solves = 0
     while True:
-        wake.acquire()
+        if not wake.acquire(timeout=0.5):
+            if os.getppid() != parent:  # the loop's process is gone (killed): so is this one
+                return
+            continue
         if stop.value:
             return
         with lock:
