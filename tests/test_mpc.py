@@ -219,12 +219,13 @@ def test_repeated_iterations_converge_to_ipopts_optimum_of_the_same_problem():
 
 def test_in_the_background_a_slow_solve_never_delays_the_cycle_and_is_counted():
     """The live loop's way: the update is built and solved in a process of its own; the
-    step only hands it over.  A problem made slow on purpose (60 intervals, 5 iterations:
-    far more than one 20 ms update period on any machine) shows the misses counted, the
+    step only hands it over.  A problem made slow on purpose (100 intervals, 20 iterations:
+    about 120 ms here, far more than one 20 ms update period on any machine; the structured
+    QP solver's work grows only linearly with the horizon) shows the misses counted, the
     fallback law commanding until the first plan arrives, and steps that stay short."""
     import multiprocessing
 
-    law = MpcLaw(intervals=60, iterations=5)
+    law = MpcLaw(intervals=100, iterations=20)
     ctl = M.MpcController(law, rate_hz=RATE_HZ, platform="prototype", background=True)
     try:
         st = ctl.initial_state()

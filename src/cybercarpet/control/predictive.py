@@ -22,7 +22,7 @@ class MpcLaw(FeedbackSpec):
     """Nonlinear model-predictive control at acceleration level (docs/mpc.md).
 
     Every ``1 / mpc_rate_hz`` seconds one Gauss-Newton SQP iteration (the real-time
-    iteration, on CasADi's derivatives and its bundled active-set QP solver ``qrqp``),
+    iteration, on CasADi's derivatives and its bundled structured QP solver HPIPM),
     warm-started from the previous plan, minimises the benchmark's ``cost`` over
     ``horizon_s`` on :mod:`cybercarpet.optimal.model`, with the platform's bounds as hard
     bounds and the safe radius as a soft one; between updates the plan is applied at the

@@ -23,13 +23,14 @@ with ``tau_a = accel_tau_s``), starting from the estimate carried over the track
 The solve is one real-time iteration (Diehl et al.'s RTI, as acados runs it): one
 Gauss-Newton SQP step -- the cost is a sum of squares, so ``H = 2 J_r' J_r`` is positive
 semi-definite, the constraints' curvature is left out -- solved by CasADi's bundled
-active-set QP solver ``qrqp`` (``casadi.conic``) on the QP CasADi's derivatives build,
-warm-started from the previous plan moved to the new start time.  The command at every
-control cycle is the plan's input of the interval it falls in, then limited so that neither
-the input nor the next velocity can leave its bound (bounded by construction, whatever the
-solver returned).  A solve that fails or returns an implausible plan leaves the previous plan
-in force while it covers the time, and the bounded fallback law (:func:`fallback_command`)
-otherwise; both are counted in :attr:`MpcController.stats`.  A solve longer than
+HPIPM (``casadi.conic``; an interior-point method on the stages' Riccati recursion) on the
+QP CasADi's derivatives build, in HPIPM's stage order, from the previous plan moved to the
+new start time.  The command at every control cycle is the plan's input of the interval
+it falls in, then limited so that neither the input nor the next velocity can leave its
+bound (bounded by construction, whatever the solver returned).  A solve that fails or
+returns an implausible plan leaves the previous plan in force while it covers the time, and
+the bounded fallback law (:func:`fallback_command`) otherwise; both are counted in
+:attr:`MpcController.stats`.  A solve longer than
 ``1 / mpc_rate_hz`` is counted as a deadline miss; in the simulator its plan is used all the
 same (a simulation is deterministic and does not depend on the machine's speed), in the live
 loop -- where the solve runs in a process beside the cycle (:meth:`MpcController.start_background`)
@@ -55,6 +56,23 @@ from cybercarpet.motion_observer import MotionEstimate, motion_observer_update
 from cybercarpet.optimal import model as _m
 
 __all__ = ["MpcController", "MpcState", "SolveStats", "fallback_command"]
+
+#: HPIPM's options (casadi.conic's "hpipm"; "speed": its fastest mode): residuals to 1e-10,
+#: complementarity to 1e-11, so that the step is the QP's solution to 1e-6 -- what the
+#: active-set qrqp returned (measured on the QPs of closed-loop runs: 1e-7 at most; with
+#: complementarity to 1e-10, 3e-5 on the last turntable input, which hardly moves the cost
+#: when the walker is near the centre) -- not merely an interior point near it.  The
+#: barrier starts at 0.1 (HPIPM's default 10 left about one QP in 100 stalled at the
+#: tolerances' floating-point floor; 5-7 iterations at the median, 13 at most).  Infinite
+#: bounds of the step become +-1e4 (HPIPM has no infinite ones; at the interface's default
+#: 1e8 the complementarity stalls above 1e-10); a step that large is never plausible.
+_HPIPM_OPTIONS = {"mode": "speed", "mu0": 0.1, "res_g_max": 1e-10, "res_b_max": 1e-10,
+                  "res_d_max": 1e-10, "res_m_max": 1e-11, "iter_max": 15}
+_HPIPM_INF = 1e4
+#: HPIPM's return codes (hpipm_common.h)
+_HPIPM_STATUS = {1: "maximum number of iterations", 2: "minimum step length", 3: "NaN"}
+#: The largest violation of the QP's constraints by a step that used all its iterations.
+_QP_FEAS_TOL = 1e-8
 
 #: The status of a usable solve (every QP of its iterations succeeded).
 _USABLE = ("Solve_Succeeded",)
@@ -208,22 +226,47 @@ class _Problem:
         G = ca.vertcat(*g)
         #: the NLP (x: plan, p: parameters, f: objective, g: constraints), for IPOPT (tests)
         self.nlp = {"x": z, "p": P, "f": J, "g": G}
-        # the Gauss-Newton QP of one real-time iteration at z: min 1/2 d'Hd + q'd subject to
-        # the constraints and bounds linearised at z; H = 2 Jr'Jr (positive semi-definite:
-        # the cost is a sum of squares; the constraints' curvature is left out, as in
-        # acados' Gauss-Newton RTI), q = the objective's exact gradient
         R = ca.vertcat(*res)
         self.residuals = ca.Function("residuals", [z, P], [R])
-        Jr = ca.jacobian(R, z)
-        pen = ca.vertcat(ca.DM.zeros(self.nx_all + self.nu_all, 1),
-                         law.radius_penalty * ca.DM(self.h))
+        # HPIPM's stage order (casadi.conic's "hpipm": variables [x_0 u_0 x_1 u_1 ...],
+        # constraints [gap_0 con_0 gap_1 con_1 ...]; a stage's constraints C x_k + D u_k may
+        # hold only its own state and input): the slack sigma_j of R_(j+1) is an input of
+        # stage j + 1 beside a_(j+1), eta_(j+1) (the last slack the only input of stage N,
+        # followed by a stage N + 1 without state or input: the interface takes no input at
+        # its last stage): a permutation of z and g, nothing added
+        nx, nu = self.nx_all, self.nu_all
+        col: list[int] = []
+        for k in range(n + 1):
+            col += range(_m.NX * k, _m.NX * (k + 1))  # s_k
+            col += range(nx + _m.NU * k, nx + _m.NU * (k + 1)) if k < n else []  # u_k
+            col += [nx + nu + k - 1] if k > 0 else []  # sigma_(k-1)
+        row = list(range(_m.NX, _m.NX + _m.NX)) + list(range(_m.NX))  # gap_0, s_0 = p
+        for k in range(1, n):
+            r0 = _m.NX + (_m.NX + 1) * k  # g's rows of interval k: the gap, then R_k^2
+            row += list(range(r0, r0 + _m.NX)) + [r0 - 1]
+        row.append(_m.NX + (_m.NX + 1) * n - 1)  # R_N^2
+        self._col = np.array(col)
+        y = z[col]
+        Gs = G[row]
+        # the Gauss-Newton QP of one real-time iteration at z, in the stage order: min
+        # 1/2 d'Hd + q'd subject to the constraints and bounds linearised at z; H = 2 Jr'Jr
+        # (positive semi-definite: the cost is a sum of squares; the constraints' curvature
+        # is left out, as in acados' Gauss-Newton RTI), q = the objective's exact gradient
+        Jr = ca.jacobian(R, y)
+        pen = ca.vertcat(ca.DM.zeros(nx + nu, 1), law.radius_penalty * ca.DM(self.h))[col]
         H = 2.0 * ca.mtimes(Jr.T, Jr) + 1e-9 * ca.DM.eye(z.shape[0])
         q = 2.0 * ca.mtimes(Jr.T, R) + pen
-        A = ca.jacobian(G, z)
-        self._qp_data = ca.Function("gn_qp", [z, P], [H, q, A, G])
-        self._qp = ca.conic("gn", "qrqp", {"h": H.sparsity(), "a": A.sparsity()},
-                            {"print_iter": False, "print_header": False, "print_info": False,
-                             "error_on_fail": False})  # fmt: skip
+        A = ca.jacobian(Gs, y)
+        self._qp_data = ca.Function("gn_qp", [z, P], [H, q, A, Gs])
+        # HPIPM (Frison and Diehl 2020): an interior-point method on the stages' Riccati
+        # recursion, its work linear in the horizon (docs/mpc.md: 2.3 times faster than qrqp)
+        self._qp = ca.conic("gn", "hpipm", {"h": H.sparsity(), "a": A.sparsity()},
+                            {"N": n + 1, "nx": [_m.NX] * (n + 1) + [0],
+                             "nu": [_m.NU] + [_m.NU + 1] * (n - 1) + [1, 0],
+                             "ng": [_m.NX] + [1] * n + [0], "error_on_fail": False,
+                             "inf": _HPIPM_INF, "hpipm": _HPIPM_OPTIONS})  # fmt: skip
+        self._lbx_s, self._ubx_s = self.lbx[col], self.ubx[col]
+        self._lbg_s, self._ubg_s = self.lbg[row], self.ubg[row]
         self.iterations = law.iterations
         self.radius_penalty = law.radius_penalty
 
@@ -254,17 +297,25 @@ class _Problem:
         """``iterations`` Gauss-Newton steps from ``z0`` (full steps: the real-time
         iteration); returns the plan and the QP solver's status of the last step."""
         z = np.asarray(z0, dtype=float).copy()
-        status = ""
         for _ in range(self.iterations):
             H, q, A, g = self._qp_data(z, p)
             g = np.asarray(g).ravel()
-            sol = self._qp(h=H, g=q, a=A, lba=self.lbg - g, uba=self.ubg - g,
-                           lbx=self.lbx - z, ubx=self.ubx - z)  # fmt: skip
-            st = self._qp.stats()
-            status = str(st.get("return_status", ""))
-            if not st.get("success", False):
-                return z, status or "QP failed"
-            z = z + np.asarray(sol["x"]).ravel()
+            zs = z[self._col]
+            lba, uba = self._lbg_s - g, self._ubg_s - g
+            lbx, ubx = self._lbx_s - zs, self._ubx_s - zs
+            sol = self._qp(h=H, g=q, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+            d = np.asarray(sol["x"]).ravel()
+            code = int(self._qp.stats()["return_status"])
+            # iterations exhausted at the floating-point floor of the tolerances (rare; the
+            # step as accurate as a converged one where measured): usable if the step
+            # satisfies the QP's constraints (checked only then: 40 us)
+            if code == 1:
+                ad = np.asarray(A @ d).ravel()
+                viol = max(np.max(lba - ad), np.max(ad - uba), np.max(lbx - d), np.max(d - ubx))
+                code = 0 if viol <= _QP_FEAS_TOL else code
+            if code != 0:
+                return z, f"QP failed: HPIPM {_HPIPM_STATUS.get(code, f'status {code}')}"
+            z[self._col] = zs + d
         return z, "Solve_Succeeded"
 
     def plausible(self, z: np.ndarray) -> bool:
