@@ -505,24 +505,16 @@ class _Background:
 
 
 def _stay_out_of_the_way() -> None:
-    """The solver process's scheduling (:func:`_serve`): Linux's ``SCHED_IDLE`` policy, on
-    one processor of its own (the last one it may use) when there are several.
-
-    * At nice +10 alone, its wake-up on each update preempted the loop's thread, whose
-      hand-over then took 0.5 ms at the median and 4 ms at p99.
-    * Under ``SCHED_IDLE`` but free to move, the scheduler's balancing kept moving it onto the
-      loop's processor, where the loop's threads then waited for it: a solver-sized burst of
-      4 ms every 20 ms in such a process overran 123 of 5006 cycles of the smooth law at
-      250 Hz on 2 processors; pinned to one, 3 (none burning: 1-7).
-
-    Elsewhere than Linux: nice +10."""
+    """The solver process's scheduling (:func:`_serve`): Linux's ``SCHED_IDLE`` policy, so
+    that it runs only on a processor nothing else wants and never preempts the loop's
+    threads (at nice +10, its wake-up on each update preempted the loop's thread, whose
+    hand-over then took 0.5 ms at the median and 4 ms at p99).  Not pinned to a processor:
+    pinned, it would wait for that one while another is idle (docs/mpc.md: the same
+    overruns pinned and not).  Elsewhere than Linux: nice +10."""
     import os
 
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # type: ignore[attr-defined]
-        cpus = sorted(os.sched_getaffinity(0))  # type: ignore[attr-defined]
-        if len(cpus) > 1:
-            os.sched_setaffinity(0, cpus[-1:])  # type: ignore[attr-defined]
     except (AttributeError, OSError):  # not Linux: a lower priority only
         try:
             os.nice(10)
