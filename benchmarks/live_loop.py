@@ -183,43 +183,60 @@ def _view(url: str, kind: str, conn: Any) -> None:
     conn.send(received)
 
 
+class _Beside:
+    """A process beside the loop that runs ``target(*args, conn)``: it says ``"ready"`` on
+    ``conn`` once started, and a count when told to stop (:meth:`close` returns it)."""
+
+    def __init__(self, target: Any, args: tuple[Any, ...], name: str, what: str) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=target, args=(*args, child), daemon=True, name=name)
+        self._proc.start()
+        if not self._conn.poll(60) or self._conn.recv() != "ready":
+            self.close()
+            raise RuntimeError(f"{what} did not start")
+
+    def close(self) -> int:
+        count = 0
+        try:
+            self._conn.send("stop")
+            if self._conn.poll(30):
+                count = int(self._conn.recv())
+        except (OSError, EOFError):
+            pass
+        self._proc.join(10)
+        if self._proc.is_alive():
+            self._proc.kill()
+        return count
+
+
 class ConsoleViewer:
     """A console process and a viewer reading it (``kind``: a WebSocket client reading the
     pushes, or a headless Chromium showing the page), each in a process of its own, for the
     run with a console open."""
 
     def __init__(self, kind: str) -> None:
-        import multiprocessing
-
         from cybercarpet.console.launcher import start_console
 
         # no operator socket in the rig: the discard port (no command is sent)
         self.console = start_console(9, "benchmark-key-0123456789")
         self.kind = {"websocket": "websocket client", "chromium": "headless chromium"}[kind]
         self.received = 0
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_view, args=(self.console.url(), kind, child),
-                                 daemon=True, name="bench-viewer")  # fmt: skip
-        self._proc.start()
-        if not self._conn.poll(60) or self._conn.recv() != "ready":
-            self.close()
-            raise RuntimeError(f"the {self.kind} did not open the console")
+        try:
+            self._viewer = _Beside(_view, (self.console.url(), kind), "bench-viewer",
+                                   f"the {self.kind} on the console")
+        except BaseException:
+            self.console.stop()
+            raise
 
     def close(self) -> None:
-        try:
-            self._conn.send("stop")
-            if self._conn.poll(30):
-                self.received = int(self._conn.recv())
-        except (OSError, EOFError):
-            pass
-        self._proc.join(10)
-        if self._proc.is_alive():
-            self._proc.kill()
+        self.received = self._viewer.close()
         self.console.stop()
 
 
-def _solver_load(conn: Any, rate_hz: float) -> None:
+def _solver_load(rate_hz: float, conn: Any) -> None:
     """:class:`SolverLoad`'s process: the default MPC on the prototype stepped through a
     turning walk at ``rate_hz`` (solving in the step, at its update rate), in real time,
     scheduled as the MPC's solver process is, until ``conn`` says stop."""
@@ -250,28 +267,11 @@ class SolverLoad:
     """An MPC's solves beside the loop, results unused (``--solver-load``)."""
 
     def __init__(self, rate_hz: float) -> None:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_solver_load, args=(child, rate_hz), daemon=True,
-                                 name="bench-solver-load")
-        self._proc.start()
-        if not self._conn.poll(60) or self._conn.recv() != "ready":
-            self.close()
-            raise RuntimeError("the solver load did not start")
+        self._load = _Beside(_solver_load, (rate_hz,), "bench-solver-load", "the solver load")
         self.solves = 0
 
     def close(self) -> None:
-        try:
-            self._conn.send("stop")
-            if self._conn.poll(30):
-                self.solves = int(self._conn.recv())
-        except (OSError, EOFError):
-            pass
-        self._proc.join(10)
-        if self._proc.is_alive():
-            self._proc.kill()
+        self.solves = self._load.close()
 
 
 def run_rig(rate_hz: float, seconds: float, channel: str, law: str = "smooth",
